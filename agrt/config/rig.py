@@ -1,0 +1,184 @@
+"""Rig config: which arms, where they stand, the camera, spheres, scene and task.
+
+Frames (DESIGN §1): ``world`` is the table frame of the three spheres (origin at sphere b1,
+z up, table top at z = -radius). Every pose here is ``T_world_<x>`` unless its name says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field, PrivateAttr, field_validator, model_validator
+
+from agrt.config.load import REPO_ROOT, Pose, StrictModel, load_yaml_model
+from agrt.errors import ConfigError
+
+RIGS_DIR = REPO_ROOT / "configs" / "rigs"
+
+Vec3 = tuple[float, float, float]
+
+
+class BusConfig(StrictModel):
+    """zenoh settings. Default: peer mode on loopback, scouting off (DESIGN §4)."""
+
+    rig_id: str = Field(default="rig0", pattern=r"^[A-Za-z0-9_\-]+$")
+    # Every process listens on its own loopback port and connects to all the others'
+    # (explicit full mesh: gossip is off). Port 0 = pick a free one.
+    host: str = "127.0.0.1"
+    base_port: int = Field(default=7447, ge=1024, le=65000)
+    max_clock_skew_s: float = Field(default=0.005, gt=0, le=1.0)
+
+
+class ArmPlacement(StrictModel):
+    robot: str
+    T_world_base: Pose = Field(default_factory=Pose)
+
+
+class PerceptionArm(ArmPlacement):
+    """The neck. ``T_world_base`` is nominal until calibration replaces it."""
+
+    T_pflange_head: Pose = Field(default_factory=Pose)
+    T_head_cam: Pose = Field(default_factory=Pose)
+
+
+class CameraConfig(StrictModel):
+    name: str = Field(default="head", pattern=r"^[A-Za-z0-9_\-]+$")
+    kind: str = "sim_rgbd"
+    width_px: int = Field(default=672, ge=16, le=4096)
+    height_px: int = Field(default=376, ge=16, le=4096)
+    fx_px: float = Field(default=360.0, gt=0)
+    fy_px: float = Field(default=360.0, gt=0)
+    cx_px: float = Field(default=336.0, gt=0)
+    cy_px: float = Field(default=188.0, gt=0)
+    rate_hz: float = Field(default=10.0, gt=0, le=120)
+    latency_s: float = Field(default=0.0, ge=0, le=0.5)  # exposure -> host arrival, measured
+    depth_min_m: float = Field(default=0.2, gt=0)
+    depth_max_m: float = Field(default=2.0, gt=0)
+    max_frame_age_s: float = Field(default=0.5, gt=0, le=5.0)
+
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx_px, 0, self.cx_px], [0, self.fy_px, self.cy_px], [0, 0, 1.0]])
+
+
+class SphereConfig(StrictModel):
+    radius_m: float = Field(default=0.02, gt=0.005, le=0.2)
+    colour_rgb: Vec3 = (1.0, 0.45, 0.0)
+    # Nominal centres b0, b1, b2 in world (b1 is the origin); also where the simulator puts them.
+    centres_world_m: tuple[Vec3, Vec3, Vec3] = ((0.0, 0.18, 0.0), (0.0, 0.0, 0.0), (0.25, 0.0, 0.0))
+
+
+class BoxObstacle(StrictModel):
+    name: str
+    pose: Pose = Field(default_factory=Pose)  # T_world_box, at the box centre
+    size_m: Vec3
+    colour_rgb: Vec3 = (0.6, 0.6, 0.6)
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive(cls, v):
+        if min(v) <= 0:
+            raise ValueError(f"all sizes must be > 0 m, got {v}")
+        return v
+
+
+class WorkspaceConfig(StrictModel):
+    """Crop box for the policy's cloud and bounds for predicted object positions (world, m)."""
+
+    min_m: Vec3 = (-0.2, -0.4, -0.03)
+    max_m: Vec3 = (0.7, 0.5, 0.6)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not all(a < b for a, b in zip(self.min_m, self.max_m)):
+            raise ValueError(f"workspace min {self.min_m} must be < max {self.max_m} on every axis")
+        return self
+
+
+class PregraspConfig(StrictModel):
+    approach_m: float = Field(default=0.10, ge=0.0, le=0.5)
+    lift_m: float = Field(default=0.10, ge=0.0, le=0.5)
+    segment_duration_s: float = Field(default=2.0, gt=0.2, le=20)
+    gripper_close_width_m: float = Field(default=0.0, ge=0)
+    gripper_settle_s: float = Field(default=0.6, ge=0, le=5)
+
+
+class TaskConfig(StrictModel):
+    name: str
+    object_size_m: Vec3 = (0.05, 0.05, 0.12)
+    object_colour_rgb: Vec3 = (0.1, 0.3, 0.9)
+    T_world_obj_start: Pose  # where the fixed grasp expects the object
+    T_obj_ee: Pose  # grasp transform: EE (TCP) pose in the object frame
+    pregrasp: PregraspConfig = Field(default_factory=PregraspConfig)
+    termination_threshold: float | None = Field(default=None, gt=0, lt=1)  # None: policy default
+    termination_debounce_steps: int = Field(default=3, ge=1, le=50)
+    max_duration_s: float = Field(default=60.0, gt=0, le=3600)
+    max_consecutive_rejections: int = Field(default=3, ge=1, le=100)
+
+
+class StreamerConfig(StrictModel):
+    rate_hz: float = Field(default=500.0, ge=50, le=2000)
+    setpoint_deadline_s: float = Field(default=0.02, gt=0, le=0.5)
+    spin_s: float = Field(default=0.0004, ge=0, le=0.005)
+    realtime_priority: int = Field(default=50, ge=0, le=99)  # 0 = do not ask for SCHED_FIFO
+    runtime_timeout_s: float = Field(default=0.3, gt=0, le=5)
+
+
+class PlannerConfig(StrictModel):
+    ik_tol_pos_m: float = Field(default=2e-4, gt=0, le=0.01)
+    ik_tol_rot_rad: float = Field(default=2e-3, gt=0, le=0.05)
+    ik_max_iters: int = Field(default=60, ge=1, le=1000)
+    speed_margin: float = Field(default=0.9, gt=0, le=1.0)  # fraction of v_max allowed in a chunk
+    step_margin_s: float = Field(default=0.05, ge=0, le=1.0)  # drop steps due sooner than this
+    collision_padding_m: float = Field(default=0.01, ge=0, le=0.1)
+
+
+class DriverWatchConfig(StrictModel):
+    state_timeout_s: float = Field(default=0.2, gt=0, le=5)
+    connect_timeout_s: float = Field(default=10.0, gt=0, le=120)
+
+
+class RigConfig(StrictModel):
+    name: str
+    bus: BusConfig = Field(default_factory=BusConfig)
+    manipulator: ArmPlacement
+    perception: PerceptionArm
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    spheres: SphereConfig = Field(default_factory=SphereConfig)
+    table: BoxObstacle
+    obstacles: list[BoxObstacle] = Field(default_factory=list)
+    workspace: WorkspaceConfig = Field(default_factory=WorkspaceConfig)
+    task: TaskConfig
+    streamer: StreamerConfig = Field(default_factory=StreamerConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    drivers: DriverWatchConfig = Field(default_factory=DriverWatchConfig)
+
+    _source: Path | None = PrivateAttr(default=None)
+
+    @property
+    def arms(self) -> dict[str, ArmPlacement]:
+        """Arm role -> placement; roles are the bus names ``manip`` and ``neck``."""
+        return {"manip": self.manipulator, "neck": self.perception}
+
+    def T_world_cam_from_flange(self, T_world_pflange: np.ndarray) -> np.ndarray:
+        return T_world_pflange @ self.perception.T_pflange_head.T() @ self.perception.T_head_cam.T()
+
+
+def load_rig(name_or_path: str | Path, manipulator: str | None = None) -> RigConfig:
+    """Load a rig by path, by name (``configs/rigs/<name>.yaml``) or, with only a
+    manipulator name, the default rig ``configs/rigs/<manipulator>_yam.yaml``."""
+    p = Path(name_or_path) if name_or_path else None
+    if p is None:
+        p = RIGS_DIR / f"{manipulator}_yam.yaml"
+    elif p.suffix not in (".yaml", ".yml"):
+        p = RIGS_DIR / f"{name_or_path}.yaml"
+    if not p.is_file():
+        known = sorted(x.stem for x in RIGS_DIR.glob("*.yaml"))
+        raise ConfigError(f"rig file not found: {p}; known rigs: {known}")
+    rig = load_yaml_model(p, RigConfig)
+    if manipulator is not None and rig.manipulator.robot != manipulator:
+        raise ConfigError(
+            f"{p}: key 'manipulator.robot' is '{rig.manipulator.robot}' but --robot asked for "
+            f"'{manipulator}'; pass a rig for that robot with --rig"
+        )
+    return rig
