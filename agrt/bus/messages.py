@@ -201,8 +201,8 @@ class StreamerStatus(Message):
         "t_ns": I64,
         "mode": Str(choices=("waiting", "tracking", "stopping", "holding", "fault")),
         "arms": StrList(max_items=8),
-        "q_cmd_rad": Arr("f", ("a", "n")),  # (arms, max dof) NaN-padded
-        "dq_cmd_rad_s": Arr("f", ("a", "n")),
+        "q_cmd_rad": Arr("f", ("a", "n"), allow_nan=True),  # (arms, max dof) NaN-padded
+        "dq_cmd_rad_s": Arr("f", ("a", "n"), allow_nan=True),
         "plan_id": Int(lo=-1),
         "plan_end_ns": I64,
         "faults": StrList(),

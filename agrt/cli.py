@@ -1,0 +1,71 @@
+"""``agrt`` command line: deploy, check."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from agrt.errors import AgrtError
+
+
+def _cmd_deploy(a) -> int:
+    from agrt.runtime.deploy import deploy
+
+    return deploy(a.robot, a.policy, a.rig, a.dry_run, Path(a.run_dir) if a.run_dir else None, a.device)
+
+
+def _cmd_check(a) -> int:
+    from agrt.runtime.deploy import check_policy_against_rig
+    from agrt.config import load_rig
+    from agrt.runtime.assemble import build_arms, build_scene
+
+    rig = load_rig(a.rig, manipulator=a.robot) if a.rig else load_rig(None, manipulator=a.robot)
+    kin = build_arms(rig)
+    scene = build_scene(rig, kin)
+    home = {r: k.config.q_home_rad for r, k in kin.items()}
+    contacts = scene.check(home)
+    if contacts:
+        raise AgrtError(f"rig '{rig.name}': home poses collide: {[(c.a, c.b) for c in contacts]}")
+    print(f"rig {rig.name}: ok (manipulator {rig.manipulator.robot}, perception {rig.perception.robot}, "
+          "homes collision-free)")
+    if a.policy:
+        from agrt.policy.loader import load_policy
+
+        p = load_policy(a.policy, device=a.device)
+        check_policy_against_rig(p.metadata, rig)
+        m = p.metadata
+        print(f"policy {m.name}: ok (T={m.horizon}, dt={m.dt_s} s, max_points={m.observation.max_points}, "
+              f"warm-up {p.last_inference_ms:.1f} ms)")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="agrt", description="Active-vision policy deployment runtime")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("deploy", help="run one episode of a policy on a rig")
+    d.add_argument("--robot", required=True, help="manipulator: ur5 | flexiv_rizon4")
+    d.add_argument("--policy", required=True, help="policy file (.pt TorchScript or .pt2 torch.export)")
+    d.add_argument("--rig", help="rig file (default configs/rigs/<robot>_yam.yaml)")
+    d.add_argument("--dry-run", action="store_true", help="start simulated arms and camera instead of hardware")
+    d.add_argument("--run-dir", help="where logs and the report go (default runs/<time>-<robot>)")
+    d.add_argument("--device", default="auto", help="policy device: auto | cpu | cuda | cuda:N")
+    d.set_defaults(func=_cmd_deploy)
+    c = sub.add_parser("check", help="validate configs (and a policy) without moving anything")
+    c.add_argument("--robot", required=True)
+    c.add_argument("--rig")
+    c.add_argument("--policy")
+    c.add_argument("--device", default="auto")
+    c.set_defaults(func=_cmd_check)
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return a.func(a)
+    except AgrtError as e:
+        print(f"agrt: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

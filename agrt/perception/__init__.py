@@ -1,0 +1,1 @@
+"""Perception: frames -> world point cloud for the policy."""

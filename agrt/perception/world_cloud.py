@@ -1,0 +1,87 @@
+"""One frame + the neck's joint state at exposure time -> the policy's world point cloud."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agrt.errors import PerceptionError
+from agrt.perception.cloud import PixelGrid, backproject, subsample, to_world_and_crop, voxel_downsample
+
+
+@dataclass
+class CloudSpec:
+    """What the policy wants (from its metadata): world crop box, voxel size, point budget."""
+
+    crop_min_m: np.ndarray  # (3,)
+    crop_max_m: np.ndarray  # (3,)
+    voxel_size_m: float
+    max_points: int
+    min_points: int
+    min_valid_ratio: float = 0.05  # depth quality gate: fraction of pixels with depth
+
+
+@dataclass
+class Observation:
+    t_obs_ns: int  # exposure time of the frame
+    points: np.ndarray  # (N, 6) float32: world xyz (m) + rgb in [0, 1]
+    T_world_cam: np.ndarray  # (4, 4) at exposure time
+    T_world_head: np.ndarray  # (4, 4) at exposure time
+    q_neck_rad: np.ndarray
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+class QualityGateError(PerceptionError):
+    """The frame is usable but too poor to act on: the step is skipped, the reason counted."""
+
+
+class WorldCloudBuilder:
+    """Builds observations. ``fk_neck(q) -> T_world_pflange`` is the neck's forward kinematics
+    in world (T_world_pbase already applied); the fixed transforms come from the rig."""
+
+    def __init__(self, fk_neck, T_pflange_head: np.ndarray, T_head_cam: np.ndarray, spec: CloudSpec,
+                 z_min_m: float = 0.1, z_max_m: float = 3.0):
+        self.fk_neck = fk_neck
+        self.T_pflange_head = T_pflange_head
+        self.T_pflange_cam = T_pflange_head @ T_head_cam
+        self.spec = spec
+        self.z_min_m, self.z_max_m = z_min_m, z_max_m
+        self._grid: PixelGrid | None = None
+        self._grid_key: tuple | None = None
+
+    def _grid_for(self, K: np.ndarray, w: int, h: int) -> PixelGrid:
+        key = (w, h, *np.round(K.ravel(), 6))
+        if key != self._grid_key:
+            self._grid, self._grid_key = PixelGrid.from_K(K, w, h), key
+        return self._grid
+
+    def build(self, t_obs_ns: int, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
+              q_neck_rad: np.ndarray) -> Observation:
+        t0 = time.perf_counter()
+        T_world_pflange = self.fk_neck(q_neck_rad)
+        T_world_cam = T_world_pflange @ self.T_pflange_cam
+        h, w = depth_m.shape
+        pts_c, cols = backproject(depth_m, rgb, self._grid_for(K, w, h), self.z_min_m, self.z_max_m)
+        valid_ratio = len(pts_c) / float(h * w)
+        t1 = time.perf_counter()
+        if valid_ratio < self.spec.min_valid_ratio:
+            raise QualityGateError(
+                f"depth validity {valid_ratio:.1%} below the gate {self.spec.min_valid_ratio:.0%}"
+            )
+        pw, cw = to_world_and_crop(pts_c, cols, T_world_cam, self.spec.crop_min_m, self.spec.crop_max_m)
+        n_crop = len(pw)
+        pv, cv = voxel_downsample(pw, cw, self.spec.voxel_size_m)
+        pv, cv = subsample(pv, cv, self.spec.max_points, seed=t_obs_ns % (2**32))
+        t2 = time.perf_counter()
+        if len(pv) < self.spec.min_points:
+            raise QualityGateError(
+                f"only {len(pv)} points left in the crop box after voxelisation; the policy needs "
+                f">= {self.spec.min_points}"
+            )
+        points = np.concatenate([pv, cv], axis=1).astype(np.float32)
+        stats = {"valid_ratio": valid_ratio, "n_crop": float(n_crop), "n_points": float(len(points)),
+                 "backproject_ms": (t1 - t0) * 1e3, "crop_voxel_ms": (t2 - t1) * 1e3}
+        return Observation(t_obs_ns, points, T_world_cam, T_world_pflange @ self.T_pflange_head,
+                           np.asarray(q_neck_rad, float), stats)

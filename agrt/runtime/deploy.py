@@ -1,0 +1,119 @@
+"""``agrt deploy``: assemble the parts, start the child processes, run one episode."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agrt.bus.session import Bus
+from agrt.config import load_rig
+from agrt.config.load import REPO_ROOT
+from agrt.errors import AgrtError, ConfigError
+from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder
+from agrt.planning.planner import NECK, MotionPlanner
+from agrt.policy.loader import load_policy
+from agrt.runtime.assemble import build_arms, build_scene
+from agrt.runtime.episode import EpisodeReport
+from agrt.runtime.launcher import ProcessGroup, start_simulators, start_streamer
+from agrt.runtime.loop import Runtime
+from agrt.runtime.peers import PeerWatch
+
+
+def check_policy_against_rig(meta, rig) -> None:
+    """The policy's crop must lie inside the rig's workspace, or it sees what we never check."""
+    lo, hi = np.asarray(meta.observation.crop_min_m), np.asarray(meta.observation.crop_max_m)
+    wlo, whi = np.asarray(rig.workspace.min_m), np.asarray(rig.workspace.max_m)
+    if np.any(lo < wlo - 1e-9) or np.any(hi > whi + 1e-9):
+        raise ConfigError(f"policy crop box {lo.tolist()}..{hi.tolist()} exceeds the rig workspace "
+                          f"{wlo.tolist()}..{whi.tolist()} (rig '{rig.name}', key 'workspace')")
+
+
+def prepare(robot: str, policy_path: str, rig_path: str | None, device: str = "auto"):
+    """Everything that can fail before any process starts: configs, URDFs, policy (+ warm-up)."""
+    rig = load_rig(rig_path, manipulator=robot) if rig_path else load_rig(None, manipulator=robot)
+    kin = build_arms(rig)
+    policy = load_policy(policy_path, device=device)
+    check_policy_against_rig(policy.metadata, rig)
+    return rig, kin, policy
+
+
+def _builder(rig, kin, meta) -> WorldCloudBuilder:
+    o = meta.observation
+    spec = CloudSpec(np.asarray(o.crop_min_m, np.float32), np.asarray(o.crop_max_m, np.float32),
+                     o.voxel_size_m, o.max_points, o.min_points)
+    return WorldCloudBuilder(kin[NECK].fk, rig.perception.T_pflange_head.T(), rig.perception.T_head_cam.T(), spec,
+                             rig.camera.depth_min_m, rig.camera.depth_max_m)
+
+
+async def _run_episode(rt: Runtime) -> None:
+    task = asyncio.current_task()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, task.cancel)
+    await rt.run()
+
+
+def _settle(rt: Runtime, peers: PeerWatch, reason: str, timeout_s: float = 3.0) -> None:
+    """Ask the streamer to stop and wait until it reports every arm at rest."""
+    rt.command_streamer("stop", reason)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = peers.streamer
+        if st is not None and st.mode in ("holding", "fault") and not np.any(np.abs(np.nan_to_num(st.dq_cmd_rad_s)) > 1e-9):
+            return
+        time.sleep(0.02)
+
+
+def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, run_dir: Path | None,
+           device: str = "auto", say=print) -> int:
+    """Run one episode; returns the process exit code (0 terminated, 1 aborted, 130 interrupted)."""
+    rig, kin, policy = prepare(robot, policy_path, rig_path, device)
+    rig_file = Path(rig_path) if rig_path else REPO_ROOT / "configs" / "rigs" / f"{robot}_yam.yaml"
+    run_dir = run_dir or REPO_ROOT / "runs" / time.strftime(f"%Y%m%d-%H%M%S-{robot}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    say(f"[agrt] robot {robot}, rig {rig.name}, policy {policy.metadata.name} ({policy_path}), run dir {run_dir}")
+    group = ProcessGroup(run_dir)
+    report = EpisodeReport(robot=robot, rig=rig.name, policy=str(policy_path))
+    code = 1
+    try:
+        if dry_run:
+            start_simulators(group, rig_file)
+        start_streamer(group, rig_file)
+        planner = MotionPlanner(kin, build_scene(rig, kin), rig.planner, rig.task.T_obj_ee.T(),
+                                rig.perception.T_pflange_head.T())
+        threshold = rig.task.termination_threshold or policy.metadata.termination_threshold
+        with Bus(rig.bus, "runtime") as bus:
+            peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s)
+            rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold, say)
+            try:
+                asyncio.run(_run_episode(rt))
+                report.outcome, report.reason, code = "terminated", "termination flag", 0
+            except (asyncio.CancelledError, KeyboardInterrupt):
+                report.outcome, report.reason, code = "interrupted", "interrupted by signal; arms stopped", 130
+            except AgrtError as e:
+                report.outcome, report.reason = "aborted", f"{type(e).__name__}: {e}"
+            finally:
+                _settle(rt, peers, report.reason or "episode end")
+                rt.command_streamer("shutdown", "episode end")
+    finally:
+        group.wait("streamer", 3.0)
+        group.stop_all()
+        report.save(run_dir / "report.json")
+    _print_summary(report, rt if "rt" in locals() else None, say)
+    return code
+
+
+def _print_summary(report: EpisodeReport, rt, say) -> None:
+    if rt is not None:
+        say("[agrt] latency per stage:\n" + rt.lat.table())
+    if report.streamer:
+        s = report.streamer
+        say(f"[agrt] streamer: {s['clock']}, ticks {s['ticks']}, overruns {s['overruns']}, lateness "
+            + ", ".join(f"{k} {v:.0f} us" for k, v in s["lateness_us"].items()))
+    say(f"[agrt] chunks executed {report.chunks_executed}, clipped {report.chunks_clipped}, rejected "
+        f"{report.chunks_rejected}, skipped {dict(report.skipped)}")
+    say(f"[agrt] episode {report.outcome}: {report.reason}")

@@ -1,0 +1,75 @@
+"""Child processes of ``agrt deploy``: the streamer always, simulator drivers with --dry-run.
+
+Children get SIGTERM when the runtime dies (Linux PR_SET_PDEATHSIG), so a killed runtime
+makes the streamer stop every arm within limits instead of leaving an orphan streaming.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:  # not Linux: the streamer's runtime-liveliness watch still stops motion
+        pass
+
+
+class ProcessGroup:
+    def __init__(self, run_dir: Path):
+        self.run_dir = run_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        log = open(self.run_dir / f"{name}.log", "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, "-m", *args], stdout=log, stderr=subprocess.STDOUT, env=env,
+                             preexec_fn=_die_with_parent)
+        self.procs[name] = p
+        return p
+
+    def dead(self) -> list[str]:
+        return [f"{n} (exit {p.returncode})" for n, p in self.procs.items() if p.poll() is not None]
+
+    def wait(self, name: str, timeout_s: float) -> bool:
+        p = self.procs.get(name)
+        if p is None:
+            return True
+        try:
+            p.wait(timeout_s)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+
+    def stop_all(self, timeout_s: float = 5.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def start_simulators(group: ProcessGroup, rig_path: Path) -> None:
+    rig = str(rig_path)
+    for arm in ("manip", "neck"):
+        group.start(f"sim_{arm}", ["drivers.sim_arm", "--rig", rig, "--arm", arm,
+                                   "--log", str(group.run_dir / f"{arm}.jsonl")])
+    group.start("sim_camera", ["drivers.sim_camera", "--rig", rig, "--log", str(group.run_dir / "camera.jsonl")])
+
+
+def start_streamer(group: ProcessGroup, rig_path: Path) -> None:
+    group.start("streamer", ["agrt.streamer", "--rig", str(rig_path)])

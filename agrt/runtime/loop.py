@@ -1,0 +1,256 @@
+"""The asyncio control loop of Algorithm 1 and the episode state machine (DESIGN §2, §6).
+
+The loop only assembles parts handed to it (bus, peers, frame source, cloud builder, policy,
+planner). Heavy numeric work runs in worker threads so the event loop keeps its heartbeat.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import numpy as np
+
+from agrt.bus.aio import AsyncSubscription
+from agrt.bus.messages import JointPlanMsg, RgbdFrame, RuntimeStatus, StreamerCommand
+from agrt.clock import now_ns
+from agrt.errors import AgrtError, PerceptionError, PlanningError, PolicyError, SafetyStop
+from agrt.geometry import T_to_pose9
+from agrt.planning.planner import MANIP, NECK, PlanResult
+from agrt.policy.interface import validate_output
+from agrt.runtime.episode import ChunkRecord, EpisodeReport, State
+from agrt.runtime.latency import LatencyRecorder
+from agrt.runtime.pregrasp import pregrasp_targets
+
+log = logging.getLogger("agrt.runtime")
+
+
+class Runtime:
+    def __init__(self, rig, policy, planner, builder, bus, peers, report: EpisodeReport,
+                 termination_threshold: float, say=print):
+        self.rig, self.policy, self.planner, self.builder = rig, policy, planner, builder
+        self.bus, self.peers, self.report, self.say = bus, peers, report, say
+        self.meta = policy.metadata
+        self.threshold = termination_threshold
+        self.lat = LatencyRecorder({"policy": 1e3 * self.meta.dt_s})
+        self.state = State.CONNECT
+        self._plan_id = 0
+        self._status_seq = 0
+        self._last_frame_seq = -1
+        self._pub_plan = bus.publisher(bus.keys.streamer_plan, block=True)
+        self._pub_cmd = bus.publisher(bus.keys.streamer_command, block=True)
+        self._pub_status = bus.publisher(bus.keys.runtime_status)
+        self._token = bus.alive_token(bus.keys.runtime_alive)
+        self.frames: AsyncSubscription | None = None
+
+    # -- small helpers ----------------------------------------------------------------------
+    def _enter(self, st: State) -> None:
+        self.state = st
+        self.report.states.append((st.value, now_ns()))
+        self.say(f"[agrt] state -> {st.value}")
+
+    def _check_peers(self) -> None:
+        reason = self.peers.check()
+        if reason:
+            raise SafetyStop(reason)
+
+    def command_streamer(self, command: str, reason: str) -> None:
+        self._pub_cmd.put(StreamerCommand(command, reason, now_ns()).encode())
+
+    async def _sleep_until(self, t_ns: int) -> None:
+        while now_ns() < t_ns:
+            self._check_peers()
+            await asyncio.sleep(min(0.02, max(0.0, (t_ns - now_ns()) / 1e9)))
+
+    async def _heartbeat(self) -> None:
+        while True:
+            self._status_seq += 1
+            msg = RuntimeStatus(now_ns(), self._status_seq, self.state.value, self.report.reason,
+                                self.lat.medians())
+            self._pub_status.put(msg.encode())
+            await asyncio.sleep(0.05)
+
+    def _start(self) -> dict[str, tuple[int, np.ndarray]]:
+        return {r: self.peers.commanded(r) for r in (MANIP, NECK)}
+
+    def _send(self, res: PlanResult, kind: str, t_obs_ns: int) -> None:
+        self._plan_id += 1
+        arms = [MANIP, NECK]
+        n = max(res.q_rad[a].shape[1] for a in arms)
+        q = np.full((2, len(res.t_ns), n), np.nan)
+        grip = np.full((2, len(res.t_ns)), np.nan)
+        for i, a in enumerate(arms):
+            q[i, :, : res.q_rad[a].shape[1]] = res.q_rad[a]
+            grip[i] = res.gripper_m.get(a, grip[i])
+        msg = JointPlanMsg(self._plan_id, t_obs_ns, arms, res.t_ns.astype(np.int64), q,
+                           np.array([res.q_rad[a].shape[1] for a in arms], dtype=np.int64), grip)
+        self._pub_plan.put(msg.encode())
+        clipped = next((f.step for f in res.failures if f.arm == NECK), None)
+        tg = res.targets
+        self.report.chunks.append(ChunkRecord(
+            self._plan_id, kind, now_ns(), t_obs_ns, res.outcome, res.t_ns.tolist(),
+            T_to_pose9(tg["Ts_world_ee"]).tolist() if "Ts_world_ee" in tg else [],
+            T_to_pose9(tg["Ts_world_obj"]).tolist() if "Ts_world_obj" in tg else [],
+            T_to_pose9(tg["Ts_world_pflange"]).tolist() if "Ts_world_pflange" in tg else [],
+            clipped))
+
+    async def _execute(self, res: PlanResult, kind: str) -> None:
+        """Send a scripted plan (home / pre-grasp) and wait until it has been tracked."""
+        if not res.ok:
+            raise PlanningError(f"{kind} motion rejected: {res.reason}")
+        self.command_streamer("resume", kind)
+        self._send(res, kind, now_ns())
+        await self._sleep_until(int(res.t_ns[-1]) + int(0.3e9))
+
+    # -- perception / policy / planning stages -------------------------------------------
+    async def observe(self):
+        """Newest fresh frame -> world cloud at the camera pose of its exposure time."""
+        max_age_ns = int(self.rig.camera.max_frame_age_s * 1e9)
+        while True:
+            self._check_peers()
+            try:
+                frame: RgbdFrame = await self.frames.get(timeout_s=self.rig.camera.max_frame_age_s)
+            except asyncio.TimeoutError:
+                raise PerceptionError(f"no camera frame for {self.rig.camera.max_frame_age_s:.2f} s "
+                                      "(camera disconnected or stalled)") from None
+            newer = self.frames.get_nowait()
+            frame = newer or frame
+            age = now_ns() - frame.t_exposure_ns
+            if frame.seq > self._last_frame_seq and age <= max_age_ns:
+                break
+            self.report.skipped["stale_frame"] += 1
+        self._last_frame_seq = frame.seq
+        self.lat.add("frame_age", age / 1e6)
+        t_exp = frame.t_exposure_ns - int(self.rig.camera.latency_s * 1e9)
+        q_neck = self.peers.history[NECK].at(t_exp)
+        t0 = time.perf_counter()
+        obs = await asyncio.to_thread(self.builder.build, t_exp, frame.rgb, frame.depth_m, frame.K, q_neck)
+        self.lat.add("perception", (time.perf_counter() - t0) * 1e3)
+        return obs
+
+    async def infer(self, obs):
+        t0 = time.perf_counter()
+        out = await asyncio.to_thread(self.policy.predict, obs.points)
+        self.lat.add("policy", (time.perf_counter() - t0) * 1e3)
+        self.report.inferences += 1
+        validate_output(out, self.meta, np.asarray(self.rig.workspace.min_m), np.asarray(self.rig.workspace.max_m))
+        return out
+
+    async def plan(self, out, obs, start, now: int | None = None) -> PlanResult:
+        t0 = time.perf_counter()
+        res = await asyncio.to_thread(
+            self.planner.plan_chunk, out.Ts_world_obj(), out.Ts_head0_head(), obs.t_obs_ns, self.meta.dt_s,
+            now_ns() if now is None else now, obs.T_world_head, start)
+        self.lat.add("planning", (time.perf_counter() - t0) * 1e3)
+        return res
+
+    # -- episode ------------------------------------------------------------------------
+    async def run(self) -> EpisodeReport:
+        hb = asyncio.create_task(self._heartbeat())
+        self.frames = AsyncSubscription(self.bus, self.bus.keys.camera_rgbd(self.rig.camera.name), RgbdFrame,
+                                        maxsize=2)
+        t_start = time.monotonic()
+        try:
+            await self._connect_and_arm()
+            lift_plan = await self._preflight()
+            await self._pregrasp(lift_plan)
+            await self._motion(t_start)
+            self._enter(State.HOLD)
+            self.command_streamer("stop", "episode terminated")
+            await asyncio.sleep(0.5)
+            self._enter(State.DONE)
+        finally:
+            hb.cancel()
+            self.report.latency = self.lat.summary()
+            if self.peers.streamer is not None:
+                s = self.peers.streamer
+                self.report.streamer = {"clock": s.clock, "lateness_us": s.lateness_us, "ticks": s.ticks,
+                                        "overruns": s.overruns}
+        return self.report
+
+    async def _connect_and_arm(self) -> None:
+        from agrt.runtime.peers import driver_control, driver_info
+
+        self._enter(State.CONNECT)
+        await asyncio.to_thread(self.peers.wait_ready, self.rig.drivers.connect_timeout_s)
+        for role in (MANIP, NECK):
+            info = await asyncio.to_thread(driver_info, self.bus, role)
+            want = self.planner.kin[role].config.joint_names
+            if info.joint_names != want:
+                raise AgrtError(f"driver '{role}' reports joints {info.joint_names}, config expects {want}")
+        self._enter(State.ARM)
+        for role in (MANIP, NECK):
+            await asyncio.to_thread(driver_control, self.bus, role, "enable", "episode start")
+        self._check_peers()
+
+    async def _preflight(self) -> PlanResult:
+        """Go/no-go before anything moves: the first real observation through the policy and
+        the planner (from the configuration the pre-grasp will end in)."""
+        self._enter(State.PREFLIGHT)
+        start = self._start()
+        segments = pregrasp_targets(self.rig, self.planner, start)
+        obs = await self.observe()
+        out = await self.infer(obs)
+        t_end, q_lift = segments.end_state
+        res = await self.plan(out, obs, {MANIP: (obs.t_obs_ns - 1, q_lift), NECK: (obs.t_obs_ns - 1, start[NECK][1])},
+                              now=obs.t_obs_ns)
+        if not res.ok:
+            raise PlanningError(f"preflight: the policy's first chunk is infeasible: {res.reason}")
+        self.say(f"[agrt] preflight ok: first chunk {res.outcome}, policy {self.lat.medians().get('policy', 0):.1f} ms")
+        return segments
+
+    async def _pregrasp(self, segments) -> None:
+        self._enter(State.HOME)
+        if segments.home is not None:
+            await self._execute(segments.home, "home")
+        self._enter(State.PRE_GRASP)
+        await self._execute(segments.rebase(self._start()), "pre_grasp")
+        self.planner.attach_grasped(self.rig.task)
+
+    async def _motion(self, t_start: float) -> None:
+        self._enter(State.MOTION)
+        task = self.rig.task
+        above, rejections = 0, 0
+        while True:
+            self._check_peers()
+            if time.monotonic() - t_start > task.max_duration_s:
+                raise SafetyStop(f"episode exceeded max_duration_s = {task.max_duration_s} s without terminating")
+            t_loop = time.perf_counter()
+            try:
+                obs = await self.observe()
+                out = await self.infer(obs)
+            except (PerceptionError, PolicyError) as e:
+                self.report.skipped[type(e).__name__] += 1
+                rejections += 1
+                self.report.rejections.append(str(e))
+                self.say(f"[agrt] step skipped, holding: {e}")
+                self.command_streamer("stop", str(e))
+                if rejections >= task.max_consecutive_rejections:
+                    raise SafetyStop(f"{rejections} consecutive steps failed; last: {e}") from None
+                continue
+            self.report.termination_p.append(float(out.terminate))
+            above = above + 1 if out.terminate > self.threshold else 0
+            if above >= task.termination_debounce_steps:
+                self._enter(State.TERMINATE)
+                self.say(f"[agrt] termination flag above {self.threshold} for {above} steps")
+                return
+            res = await self.plan(out, obs, self._start())
+            if res.ok:
+                rejections = 0
+                self.command_streamer("resume", "new chunk")
+                self._send(res, "policy", obs.t_obs_ns)
+                self.report.chunks_executed += res.outcome == "execute"
+                self.report.chunks_clipped += res.outcome == "clip"
+                if res.outcome == "clip":
+                    self.say(f"[agrt] head clipped: {res.reason}")
+            else:
+                rejections += 1
+                self.report.chunks_rejected += 1
+                self.report.rejections.append(res.reason)
+                self.command_streamer("stop", res.reason)
+                self.say(f"[agrt] chunk rejected, holding: {res.reason}")
+                if rejections >= task.max_consecutive_rejections:
+                    raise PlanningError(f"{rejections} consecutive chunks rejected; last: {res.reason}")
+            self.lat.add("obs_to_plan", (now_ns() - obs.t_obs_ns) / 1e6)
+            self.lat.add("loop", (time.perf_counter() - t_loop) * 1e3)

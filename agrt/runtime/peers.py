@@ -1,0 +1,117 @@
+"""The runtime's view of the other processes: drivers, streamer, camera (DESIGN §4-5).
+
+Liveliness tokens catch dead processes in milliseconds; freshness of state messages catches
+stuck ones. Either problem sets ``fatal`` with a reason, and the loop stops motion.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from agrt.bus.messages import ArmState, ControlReply, ControlRequest, DriverInfo, StreamerStatus
+from agrt.bus.session import Bus
+from agrt.clock import now_ns
+from agrt.errors import BusError, DecodeError, DriverError
+from agrt.perception.state_history import JointStateHistory
+
+
+class PeerWatch:
+    """Tracks drivers (roles ``manip``/``neck``) and the streamer. Thread-safe."""
+
+    def __init__(self, bus: Bus, roles: list[str], state_timeout_s: float):
+        self.bus = bus
+        self.roles = roles
+        self.state_timeout_ns = int(state_timeout_s * 1e9)
+        self.states: dict[str, ArmState] = {}
+        self.history = {r: JointStateHistory() for r in roles}
+        self.streamer: StreamerStatus | None = None
+        self.alive: dict[str, bool] = {}
+        self._seen_alive: set[str] = set()
+        self._lock = threading.Lock()
+        self.fatal: str | None = None
+        for r in roles:
+            bus.subscribe(bus.keys.state(r), ArmState, self._on_state)
+            bus.watch_alive(bus.keys.alive(r), self._on_alive)
+        bus.subscribe(bus.keys.streamer_status, StreamerStatus, self._on_streamer)
+        bus.watch_alive(bus.keys.streamer_alive, self._on_alive)
+
+    def _on_state(self, st: ArmState) -> None:
+        if st.arm not in self.history:
+            return
+        with self._lock:
+            self.states[st.arm] = st
+        self.history[st.arm].append(st.t_ns, st.q_rad)
+
+    def _on_streamer(self, st: StreamerStatus) -> None:
+        self.streamer = st
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 2)[-2]
+        with self._lock:
+            self.alive[name] = alive
+            if alive:
+                self._seen_alive.add(name)
+            elif name in self._seen_alive and self.fatal is None:
+                self.fatal = f"{name} process disappeared (liveliness token lost)"
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block until every driver and the streamer are alive and publishing."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            missing = [r for r in self.roles if r not in self.states]
+            missing += [] if self.streamer is not None else ["streamer"]
+            if not missing:
+                return
+            time.sleep(0.02)
+        raise DriverError(f"no state from {missing} within {timeout_s:.1f} s; are the drivers/streamer running "
+                          f"on bus rig '{self.bus.cfg.rig_id}' port {self.bus.cfg.base_port}?")
+
+    def check(self) -> str | None:
+        """Reason to stop, or None: lost process, stale state, driver fault or e-stop."""
+        if self.fatal:
+            return self.fatal
+        t = now_ns()
+        for r in self.roles:
+            st = self.states.get(r)
+            if st is None:
+                return f"{r}: no state received"
+            if t - st.t_ns > self.state_timeout_ns:
+                return f"{r}: state is {(t - st.t_ns) / 1e6:.0f} ms old (limit {self.state_timeout_ns / 1e6:.0f} ms)"
+            if st.mode in ("fault", "estop"):
+                return f"{r}: driver in {st.mode}: {'; '.join(st.faults) or 'no detail'}"
+        if self.streamer is not None and self.streamer.mode == "fault":
+            return f"streamer fault: {'; '.join(self.streamer.faults)}"
+        return None
+
+    def q_meas(self, role: str) -> np.ndarray:
+        return self.states[role].q_rad.copy()
+
+    def commanded(self, role: str) -> tuple[int, np.ndarray]:
+        """(t_ns, q_cmd) of the streamer's commanded state, the start of any new plan."""
+        st = self.streamer
+        if st is None:
+            raise DriverError("no streamer status yet")
+        i = st.arms.index(role)
+        n = len(self.states[role].q_rad)
+        return st.t_ns, st.q_cmd_rad[i, :n].copy()
+
+
+def driver_info(bus: Bus, role: str, timeout_s: float = 2.0) -> DriverInfo:
+    try:
+        return DriverInfo.decode(bus.query(bus.keys.info(role), timeout_s=timeout_s))
+    except (BusError, DecodeError) as e:
+        raise DriverError(f"driver '{role}': info query failed: {e}") from None
+
+
+def driver_control(bus: Bus, role: str, command: str, reason: str = "", timeout_s: float = 2.0) -> ControlReply:
+    try:
+        rep = ControlReply.decode(bus.query(bus.keys.control(role), ControlRequest(command, reason).encode(),
+                                            timeout_s=timeout_s))
+    except (BusError, DecodeError) as e:
+        raise DriverError(f"driver '{role}': control '{command}' failed: {e}") from None
+    if not rep.ok:
+        raise DriverError(f"driver '{role}' refused '{command}': {rep.message} (mode {rep.mode})")
+    return rep

@@ -1,0 +1,79 @@
+"""The task's fixed grasp (paper III-C: pre-grasp stage): home, approach, descend, close, lift.
+
+Planned once before anything moves (preflight) on a relative time axis, then re-timed to
+start shortly after "now" when executed, so checks and execution see the same joint path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agrt.clock import now_ns
+from agrt.errors import PlanningError
+from agrt.geometry import interpolate_T, make_T
+from agrt.planning.planner import MANIP, NECK, MotionPlanner, PlanResult
+
+DT_S = 0.05  # waypoint spacing of scripted motions
+START_MARGIN_S = 0.15  # first waypoint this long after "now"
+
+
+@dataclass
+class PregraspPlan:
+    home: PlanResult | None  # joint move to home (absolute times), or None when already there
+    grasp: PlanResult  # approach..lift, relative times (t = 0 at its start state)
+    end_state: tuple[int, np.ndarray]  # (t_ns relative, q_manip) after the lift
+
+    def rebase(self, start: dict[str, tuple[int, np.ndarray]]) -> PlanResult:
+        """The grasp plan shifted to begin START_MARGIN_S from now (it starts where home ends)."""
+        offset = now_ns() + int(START_MARGIN_S * 1e9) - int(self.grasp.t_ns[0])
+        return replace(self.grasp, t_ns=self.grasp.t_ns + offset)
+
+
+def _times(t0_ns: int, duration_s: float) -> np.ndarray:
+    n = max(2, int(np.ceil(duration_s / DT_S)))
+    return t0_ns + (np.arange(1, n + 1) * DT_S * 1e9).astype(np.int64)
+
+
+def _segment(T0: np.ndarray, T1: np.ndarray, n: int) -> np.ndarray:
+    s = np.linspace(0.0, 1.0, n + 1)[1:]
+    s = s * s * (3 - 2 * s)  # zero velocity at both ends
+    return np.stack([interpolate_T(T0, T1, float(x)) for x in s])
+
+
+def _home_move(planner: MotionPlanner, start) -> PlanResult | None:
+    goal = {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}
+    dist = {r: np.abs(goal[r] - start[r][1]) / planner.kin[r].config.v_max_rad_s for r in goal}
+    t_need = max(float(d.max()) for d in dist.values()) / 0.25
+    if t_need < 0.02:
+        return None
+    t_ns = _times(now_ns() + int(START_MARGIN_S * 1e9), t_need + 0.5)
+    res = planner.plan_joint_move(t_ns, goal, {r: (now_ns(), start[r][1]) for r in goal})
+    if not res.ok:
+        raise PlanningError(f"move to home rejected: {res.reason}")
+    return res
+
+
+def pregrasp_targets(rig, planner: MotionPlanner, start: dict[str, tuple[int, np.ndarray]]) -> PregraspPlan:
+    """Plan home + approach/descend/close/lift for the task's fixed grasp; PlanningError if infeasible."""
+    task, pg = rig.task, rig.task.pregrasp
+    home = _home_move(planner, start)
+    q_home = {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}
+    T_grasp = task.T_world_obj_start.T() @ task.T_obj_ee.T()
+    T_pre = make_T(T_grasp[:3, :3], T_grasp[:3, 3] + [0, 0, pg.approach_m])
+    T_lift = make_T(T_grasp[:3, :3], T_grasp[:3, 3] + [0, 0, pg.lift_m])
+    T_home = planner.kin[MANIP].fk_ee(q_home[MANIP])
+    n_seg = max(2, int(np.ceil(pg.segment_duration_s / DT_S)))
+    n_hold = max(2, int(np.ceil(pg.gripper_settle_s / DT_S)))
+    parts = [_segment(T_home, T_pre, n_seg), _segment(T_pre, T_grasp, n_seg // 2),
+             np.repeat(T_grasp[None], n_hold, axis=0), _segment(T_grasp, T_lift, n_seg // 2)]
+    Ts = np.concatenate(parts)
+    grip = np.full(len(Ts), np.nan)
+    grip[0] = planner.kin[MANIP].config.gripper.open_width_m
+    grip[len(parts[0]) + len(parts[1])] = pg.gripper_close_width_m
+    t_ns = (np.arange(1, len(Ts) + 1) * DT_S * 1e9).astype(np.int64)
+    res = planner.plan_manip_path(t_ns, Ts, {MANIP: (0, q_home[MANIP]), NECK: (0, q_home[NECK])}, grip)
+    if not res.ok:
+        raise PlanningError(f"pre-grasp (approach/descend/lift) rejected: {res.reason}")
+    return PregraspPlan(home, res, (int(t_ns[-1]), res.q_rad[MANIP][-1].copy()))

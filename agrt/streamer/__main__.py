@@ -1,0 +1,47 @@
+"""``python -m agrt.streamer --rig <file>``: run the setpoint streamer process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from agrt.bus.session import Bus
+from agrt.config import load_rig
+from agrt.errors import AgrtError
+from agrt.runtime.assemble import build_arms, build_scene
+from agrt.streamer.process import Streamer
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="agrt-streamer", description=__doc__)
+    ap.add_argument("--rig", required=True)
+    ap.add_argument("--linger-s", type=float, default=2.0,
+                    help="after the runtime disappears, hold this long at rest, then exit")
+    ap.add_argument("--state-timeout-s", type=float, default=15.0)
+    ap.add_argument("--log-level", default="INFO")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=a.log_level, format="%(asctime)s streamer %(levelname)s %(message)s")
+    try:
+        rig = load_rig(a.rig)
+        kin = build_arms(rig)
+        scene = build_scene(rig, kin)
+    except AgrtError as e:
+        print(f"streamer: {e}", file=sys.stderr)
+        return 2
+    with Bus(rig.bus, "streamer") as bus:
+        s = Streamer(rig, bus, kin, scene, linger_s=a.linger_s)
+        signal.signal(signal.SIGTERM, lambda *_: s.shutdown.set())
+        signal.signal(signal.SIGINT, lambda *_: s.shutdown.set())
+        try:
+            s.wait_for_states(a.state_timeout_s)
+            s.run()
+        except AgrtError as e:
+            print(f"streamer: {e}", file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

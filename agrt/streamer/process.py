@@ -1,0 +1,192 @@
+"""The setpoint streamer process (DESIGN §2, §6): jerk-limited tracking of the runtime's
+joint plans, per-setpoint limit and collision checks, fail-closed stops, a precise clock.
+
+It never shares an interpreter with perception. It stops every arm (decelerating within
+limits, then holding) when: the runtime asks, the runtime disappears or goes silent, a driver
+disappears, an e-stop is engaged, or a setpoint would violate a limit or collide.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from agrt.bus.messages import ArmState, EStop, JointPlanMsg, Setpoint, StreamerCommand, StreamerStatus
+from agrt.clock import now_ns
+from agrt.errors import AgrtError
+from agrt.streamer.clock import LatenessStats, PeriodicClock, try_realtime
+from agrt.streamer.plan import JointPlan
+from agrt.streamer.tracker import RuckigTracker
+
+log = logging.getLogger("agrt.streamer")
+STATUS_EVERY_TICKS = 20
+
+
+class Streamer:
+    def __init__(self, rig, bus, kin: dict, scene, linger_s: float = 2.0):
+        self.rig, self.bus, self.kin, self.scene = rig, bus, kin, scene
+        self.cfg = rig.streamer
+        self.roles = list(kin)
+        self.dt_s = 1.0 / self.cfg.rate_hz
+        self.trackers = {r: RuckigTracker(k.config.dof, self.dt_s, k.config.v_max_rad_s, k.config.a_max_rad_s2,
+                                          k.config.j_max_rad_s3, k.config.q_min_rad, k.config.q_max_rad)
+                         for r, k in kin.items()}
+        self.linger_ns = int(linger_s * 1e9)
+        self.inbox: deque = deque(maxlen=64)
+        self.q_meas: dict[str, np.ndarray] = {}
+        self.seq = {r: 0 for r in self.roles}
+        self.stopped: str | None = None  # reason motion is stopped; plans ignored until resume
+        self.faults: list[str] = []
+        self.estop_engaged = False
+        self.runtime_seen = False
+        self.runtime_lost_ns: int | None = None
+        self.shutdown = threading.Event()
+        self.stats = LatenessStats()
+        self.clock_desc = ""
+        self.ticks = 0
+        self.ignored_plans = 0
+        self._pubs = {r: bus.publisher(bus.keys.setpoint(r), realtime=True) for r in self.roles}
+        self._status_pub = bus.publisher(bus.keys.streamer_status)
+        self._wire()
+
+    # -- bus callbacks (zenoh threads): only enqueue ----------------------------------------
+    def _wire(self) -> None:
+        b, k = self.bus, self.bus.keys
+        b.subscribe(k.streamer_plan, JointPlanMsg, lambda m: self.inbox.append(("plan", m)))
+        b.subscribe(k.streamer_command, StreamerCommand, lambda m: self.inbox.append(("cmd", m)))
+        b.subscribe(k.estop, EStop, lambda m: self.inbox.append(("estop", m)))
+        for r in self.roles:
+            b.subscribe(k.state(r), ArmState, self._on_state)
+            b.watch_alive(k.alive(r), lambda key, alive: None if alive else self.inbox.append(("lost", key)))
+        b.watch_alive(k.runtime_alive, self._on_runtime_alive)
+        b.alive_token(k.streamer_alive)
+
+    def _on_state(self, st: ArmState) -> None:
+        if st.arm in self.trackers:
+            self.q_meas[st.arm] = st.q_rad
+
+    def _on_runtime_alive(self, key: str, alive: bool) -> None:
+        if alive:
+            self.runtime_seen = True
+        elif self.runtime_seen:
+            self.inbox.append(("runtime_lost", key))
+
+    # -- tick thread ------------------------------------------------------------------------
+    def _stop_all(self, reason: str, fault: bool = False) -> None:
+        if fault and reason not in self.faults:
+            self.faults.append(reason)
+            log.error("streamer fault: %s", reason)
+        if self.stopped is None:
+            log.warning("stopping all arms: %s", reason)
+            self.stopped = reason
+        for t in self.trackers.values():
+            t.stop(reason)
+
+    def _handle(self, kind: str, m, t_ns: int) -> None:
+        if kind == "plan":
+            if self.stopped is not None or self.faults:
+                self.ignored_plans += 1
+                return
+            for r in self.roles:
+                if r in m.arms:
+                    try:
+                        self.trackers[r].set_plan(JointPlan(m.t_ns, m.arm_q(r), m.arm_gripper(r), m.plan_id), t_ns)
+                    except AgrtError as e:
+                        self._stop_all(f"plan {m.plan_id} refused for {r}: {e}")
+        elif kind == "cmd":
+            if m.command == "stop":
+                self._stop_all(m.reason or "stop requested")
+            elif m.command == "resume" and not self.faults and not self.estop_engaged:
+                self.stopped = None
+            elif m.command == "shutdown":
+                self._stop_all("shutdown requested")
+                self.shutdown.set()
+        elif kind == "estop":
+            self.estop_engaged = m.engaged
+            if m.engaged:
+                self._stop_all(f"e-stop from {m.source}: {m.reason}", fault=True)
+        elif kind == "lost":
+            self._stop_all(f"driver {m.rsplit('/', 2)[-2]} disappeared", fault=True)
+        elif kind == "runtime_lost":
+            self._stop_all("runtime disappeared (liveliness lost)")
+            self.runtime_lost_ns = self.runtime_lost_ns or t_ns
+
+    def _setpoints(self, t_ns: int) -> None:
+        q = {}
+        for r, tr in self.trackers.items():
+            q[r] = tr.step(t_ns)
+        if self.scene is not None:
+            contacts = self.scene.check({r: v[0] for r, v in q.items()})
+            if contacts:
+                self._stop_all(f"collision predicted at the setpoint: {contacts[0].a} vs {contacts[0].b}", True)
+        deadline = t_ns + int(self.cfg.setpoint_deadline_s * 1e9)
+        for r, (qr, dq, ddq) in q.items():
+            tr = self.trackers[r]
+            self.seq[r] += 1
+            sp = Setpoint(r, self.seq[r], t_ns, deadline, qr, dq, ddq, tr.gripper,
+                          -1 if tr.plan_id is None else tr.plan_id)
+            self._pubs[r].put(sp.encode())
+
+    def _mode(self) -> str:
+        modes = {t.mode for t in self.trackers.values()}
+        if self.faults:
+            return "fault"
+        for m in ("stopping", "tracking"):
+            if m in modes:
+                return m
+        return "holding"
+
+    def _status(self, t_ns: int) -> None:
+        n = max(t.dof for t in self.trackers.values())
+        q = np.full((len(self.roles), n), np.nan)
+        dq = np.full_like(q, np.nan)
+        for i, r in enumerate(self.roles):
+            s = self.trackers[r].state
+            q[i, : len(s[0])], dq[i, : len(s[1])] = s[0], s[1]
+        pid = self.trackers[self.roles[0]].plan_id
+        msg = StreamerStatus(t_ns, self._mode(), self.roles, q, dq, -1 if pid is None else pid, 0,
+                             self.faults[-5:], self.clock_desc, self.stats.summary(), self.ticks,
+                             self.clock.overruns)
+        self._status_pub.put(msg.encode())
+
+    def wait_for_states(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and set(self.q_meas) != set(self.roles):
+            time.sleep(0.01)
+        missing = set(self.roles) - set(self.q_meas)
+        if missing:
+            raise AgrtError(f"streamer: no state from {sorted(missing)} within {timeout_s} s")
+        for r in self.roles:  # the only time the measured state seeds the commanded state
+            self.trackers[r].reset(self.q_meas[r])
+
+    def run(self) -> None:
+        self.clock_desc = try_realtime(self.cfg.realtime_priority) if self.cfg.realtime_priority else "SCHED_OTHER"
+        log.info("streamer clock: %s at %.0f Hz", self.clock_desc, self.cfg.rate_hz)
+        self.clock = PeriodicClock(self.cfg.rate_hz, self.cfg.spin_s)
+        self.clock.start()
+        while True:
+            late = self.clock.wait()
+            self.stats.add(late, 0)
+            t_ns = now_ns()
+            while self.inbox:
+                kind, m = self.inbox.popleft()
+                self._handle(kind, m, t_ns)
+            if self.shutdown.is_set() and self.stopped is None:
+                self._stop_all("shutdown (signal)")
+            self._setpoints(t_ns)
+            self.ticks += 1
+            if self.ticks % STATUS_EVERY_TICKS == 0:
+                self._status(t_ns)
+            if self._should_exit(t_ns):
+                self._status(t_ns)
+                return
+
+    def _should_exit(self, t_ns: int) -> bool:
+        at_rest = not any(t.is_moving for t in self.trackers.values())
+        if self.shutdown.is_set() and at_rest:
+            return True
+        return self.runtime_lost_ns is not None and at_rest and t_ns - self.runtime_lost_ns > self.linger_ns
