@@ -41,7 +41,7 @@ obstacles:
     pose: {xyz_m: [-0.35, 0.05, 0.085]}
     size_m: [0.12, 0.12, 0.20]
 workspace:
-  min_m: [-0.2, -0.4, -0.01]
+  min_m: [-0.2, -0.4, -0.2]
   max_m: [0.7, 0.5, 0.6]
 task:
   name: box_place
