@@ -168,9 +168,11 @@ class Streamer:
         log.info("streamer clock: %s at %.0f Hz", self.clock_desc, self.cfg.rate_hz)
         self.clock = PeriodicClock(self.cfg.rate_hz, self.cfg.spin_s)
         self.clock.start()
+        overruns = 0
         while True:
             late = self.clock.wait()
-            self.stats.add(late, 0)
+            self.stats.add(late, self.clock.overruns - overruns)
+            overruns = self.clock.overruns
             t_ns = now_ns()
             while self.inbox:
                 kind, m = self.inbox.popleft()
