@@ -22,8 +22,8 @@ Behaviour, from the point cloud only:
 Variants for fail-closed tests:
 - ``--nan``: the object trajectory is NaN whenever the object is visible (finite on an empty
   scene, so the load-time warm-up passes and the per-chunk check has to catch it);
-- ``--unreachable``: goal (0.65, 0.45, 0.55): inside the generous crop box / workspace but out of
-  any arm's reach, so IK must reject it;
+- ``--unreachable``: goal (0.65, 0.45, 0.55), approached at 1 m/s: inside the generous crop box /
+  workspace but out of any arm's reach, so IK must reject the first chunk;
 - ``--colliding``: goal (0.15, -0.10, -0.10), below the table top; the crop box min z is extended
   to -0.20 m so the output passes the workspace check and the collision check must reject it.
 
@@ -70,6 +70,7 @@ class ReferencePolicy(nn.Module):
         horizon: int = HORIZON,
         dt_s: float = DT_S,
         nan_when_visible: bool = False,
+        speed_m_s: float = SPEED_M_S,
     ):
         super().__init__()
         self.register_buffer(
@@ -78,7 +79,7 @@ class ReferencePolicy(nn.Module):
         self.register_buffer("obj_rgb", torch.tensor(OBJ_RGB, dtype=torch.float32))  # (3,)
         self.register_buffer("rot6d_identity", torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]))  # (6,)
         self.horizon = horizon
-        self.step_m = SPEED_M_S * dt_s
+        self.step_m = speed_m_s * dt_s
         self.nan_when_visible = nan_when_visible
         self.colour_tol = COLOUR_TOL  # TorchScript reads constants from attributes, not globals
         self.min_obj_points = MIN_OBJ_POINTS
@@ -146,7 +147,10 @@ def build_reference_module(variant: str = "book") -> ReferencePolicy:
     if variant not in ("book", "nan", "unreachable", "colliding"):
         raise ValueError(f"unknown variant {variant!r}")
     goal = GOALS_WORLD_M.get(variant, GOALS_WORLD_M["book"])
-    return ReferencePolicy(goal_world_m=goal, nan_when_visible=variant == "nan").eval()
+    # The unreachable variant heads for its goal at 1 m/s so that its very first chunk already
+    # asks for the unreachable pose (the preflight must refuse it before anything moves).
+    speed = 1.0 if variant == "unreachable" else SPEED_M_S
+    return ReferencePolicy(goal_world_m=goal, nan_when_visible=variant == "nan", speed_m_s=speed).eval()
 
 
 def build_reference_policy(

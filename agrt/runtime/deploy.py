@@ -113,7 +113,7 @@ def _print_summary(report: EpisodeReport, rt, say) -> None:
     if report.streamer:
         s = report.streamer
         say(f"[agrt] streamer: {s['clock']}, ticks {s['ticks']}, overruns {s['overruns']}, lateness "
-            + ", ".join(f"{k} {v:.0f} us" for k, v in s["lateness_us"].items()))
+            + ", ".join(f"{k[:-3]} {v:.0f} us" for k, v in s["lateness_us"].items() if k.endswith("_us")))
     say(f"[agrt] chunks executed {report.chunks_executed}, clipped {report.chunks_clipped}, rejected "
         f"{report.chunks_rejected}, skipped {dict(report.skipped)}")
     say(f"[agrt] episode {report.outcome}: {report.reason}")

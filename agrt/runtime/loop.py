@@ -193,8 +193,12 @@ class Runtime:
         obs = await self.observe()
         out = await self.infer(obs)
         t_end, q_lift = segments.end_state
-        res = await self.plan(out, obs, {MANIP: (obs.t_obs_ns - 1, q_lift), NECK: (obs.t_obs_ns - 1, start[NECK][1])},
-                              now=obs.t_obs_ns)
+        self.planner.attach_grasped(self.rig.task)  # the chunk will run with the object in hand
+        try:
+            res = await self.plan(out, obs, {MANIP: (obs.t_obs_ns - 1, q_lift),
+                                             NECK: (obs.t_obs_ns - 1, start[NECK][1])}, now=obs.t_obs_ns)
+        finally:
+            self.planner.scene.detach(MANIP)
         if not res.ok:
             raise PlanningError(f"preflight: the policy's first chunk is infeasible: {res.reason}")
         self.say(f"[agrt] preflight ok: first chunk {res.outcome}, policy {self.lat.medians().get('policy', 0):.1f} ms")

@@ -1,0 +1,51 @@
+"""End to end over loopback: `agrt deploy --dry-run` with simulator drivers, camera and
+streamer in separate processes; then the simulator's logs are checked against the policy."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agrt.config import load_robot, load_rig
+from agrt.runtime.assemble import build_arms, build_scene
+from agrt.runtime.verify import collisions_in_log, placement_errors
+from drivers.sim_log import check_limits, load_sim_log
+from e2e_util import agrt, policy_file, rig_copy
+
+from conftest import free_base_port
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("robot", ["ur5", "flexiv_rizon4"])
+def test_dry_run_episode(tmp_path, robot):
+    rig_path = rig_copy(tmp_path, robot, free_base_port(), f"e2e_{robot}")
+    pol = policy_file(tmp_path)
+    run = tmp_path / "run"
+    r = agrt("deploy", "--robot", robot, "--policy", str(pol), "--dry-run", "--rig", str(rig_path),
+             "--run-dir", str(run))
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "episode terminated" in r.stdout and "latency per stage" in r.stdout
+    report = json.loads((run / "report.json").read_text())
+    assert report["outcome"] == "terminated"
+    assert report["chunks_executed"] + report["chunks_clipped"] >= 3
+    for stage in ("perception", "policy", "planning", "obs_to_plan"):
+        assert report["latency"][stage]["n"] >= 3, stage
+    assert report["streamer"]["ticks"] > 1000
+
+    rig = load_rig(rig_path)
+    kin = build_arms(rig)
+    # Limits as the simulator applied them (finite differences of the applied commands).
+    for role, p in rig.arms.items():
+        log = load_sim_log(run / f"{role}.jsonl")
+        assert len(log["t_ns"]) > 1000
+        assert check_limits(log, load_robot(p.robot)) == []
+    # Arms vs arms vs table/obstacles, no padding: real contact only.
+    assert collisions_in_log(run, build_scene(rig, kin, padding_m=0.0)) == []
+    # The object went where the policy said, and the neck followed the head trajectory.
+    e = placement_errors(run, kin, rig.task.T_obj_ee.T())
+    assert len(e["obj_pos"]) >= 10 and len(e["neck_pos"]) >= 10
+    assert e["obj_pos"].max() <= 0.002 and np.degrees(e["obj_rot"].max()) <= 1.0
+    assert e["neck_pos"].max() <= 0.002 and np.degrees(e["neck_rot"].max()) <= 1.0

@@ -1,0 +1,132 @@
+"""Fail-closed behaviour end to end: bad policies move nothing; a dead driver stops the other
+arm and ends the runtime with a clear error; a dead runtime brings the arms to rest."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from agrt.config import load_rig, load_robot
+from agrt.config.load import REPO_ROOT
+from drivers.sim_log import load_sim_log
+from e2e_util import agrt, policy_file, rig_copy
+
+from conftest import free_base_port
+
+pytestmark = pytest.mark.slow
+
+
+def _motion_range(run, role) -> float:
+    log = load_sim_log(run / f"{role}.jsonl")
+    return float(np.ptp(log["q_cmd"], axis=0).max()) if len(log["t_ns"]) else 0.0
+
+
+@pytest.mark.parametrize("variant, needle", [
+    ("nan", "not finite"),
+    ("unreachable", "unreachable"),
+    ("colliding", "collision"),
+])
+def test_bad_policy_moves_nothing(tmp_path, variant, needle):
+    rig = rig_copy(tmp_path, "ur5", free_base_port(), f"bad_{variant}")
+    run = tmp_path / "run"
+    r = agrt("deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path, variant)), "--dry-run",
+             "--rig", str(rig), "--run-dir", str(run))
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "episode aborted" in out and needle in out, out[-3000:]
+    assert "preflight" in out
+    for role in ("manip", "neck"):
+        assert _motion_range(run, role) < 1e-9, f"{role} moved"
+
+
+def _spawn(args, log):
+    return subprocess.Popen([sys.executable, "-m", *args], stdout=log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def _wait_for(proc, path, text, timeout_s=90.0):
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if path.exists() and text in path.read_text():
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"process ended early:\n{path.read_text()[-3000:]}")
+        time.sleep(0.1)
+    raise AssertionError(f"'{text}' not seen in {path}:\n{path.read_text()[-3000:]}")
+
+
+def _rest_after(log, t_ns, a_max, settle_s):
+    """The arm is at rest within settle_s of t_ns and stayed within its acceleration limit."""
+    sel = log["t_ns"] > t_ns
+    t, dq = log["t_ns"][sel], log["dq_cmd"][sel]
+    assert len(t) > 10, "no commands after the event: the driver did not keep holding"
+    at_rest = np.all(np.abs(dq) < 1e-6, axis=1)
+    first_rest = int(np.argmax(at_rest))
+    assert at_rest[first_rest] and np.all(at_rest[first_rest:]), "arm did not come to rest and hold"
+    assert (t[first_rest] - t_ns) / 1e9 <= settle_s
+    ddq = np.diff(log["dq_cmd"][sel], axis=0) / (np.diff(t)[:, None] / 1e9)
+    assert np.all(np.abs(ddq) <= a_max * 1.05 + 1e-6)
+
+
+def test_killing_a_driver_stops_the_other_arm(tmp_path):
+    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "kill_driver")
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(tmp_path / "deploy.log", "wb") as f:
+        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
+                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
+        try:
+            _wait_for(p, tmp_path / "deploy.log", "state -> pre_grasp")
+            time.sleep(1.0)  # the manipulator is moving now
+            pid = int(subprocess.check_output(["pgrep", "-f", f"drivers.sim_arm --rig {rig_path} --arm neck"]).split()[0])
+            t_kill = time.time_ns()
+            os.kill(pid, signal.SIGKILL)
+            rc = p.wait(60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    out = (tmp_path / "deploy.log").read_text()
+    assert rc == 1 and "neck process disappeared" in out, out[-3000:]
+    manip = load_sim_log(run / "manip.jsonl")
+    _rest_after(manip, t_kill, load_robot("ur5").a_max_rad_s2, settle_s=1.5)
+
+
+def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
+    """Drivers and camera run on their own (as on hardware); the runtime is SIGKILLed."""
+    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "kill_runtime")
+    run = tmp_path / "run"
+    run.mkdir()
+    rig = load_rig(rig_path)
+    sims = []
+    with open(tmp_path / "sims.log", "wb") as fs, open(tmp_path / "deploy.log", "wb") as fd:
+        try:
+            for arm in ("manip", "neck"):
+                sims.append(_spawn(["drivers.sim_arm", "--rig", str(rig_path), "--arm", arm,
+                                    "--log", str(run / f"{arm}.jsonl")], fs))
+            sims.append(_spawn(["drivers.sim_camera", "--rig", str(rig_path)], fs))
+            p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
+                        "--rig", str(rig_path), "--run-dir", str(run)], fd)
+            _wait_for(p, tmp_path / "deploy.log", "state -> pre_grasp")
+            time.sleep(1.0)
+            t_kill = time.time_ns()
+            p.kill()
+            p.wait(10)
+            time.sleep(3.0)  # streamer decelerates, holds, exits; drivers keep holding
+            for s in sims:
+                assert s.poll() is None, "a simulator died"
+        finally:
+            for s in sims:
+                s.send_signal(signal.SIGTERM)
+            for s in sims:
+                try:
+                    s.wait(10)
+                except subprocess.TimeoutExpired:
+                    s.kill()
+    manip = load_sim_log(run / "manip.jsonl")
+    _rest_after(manip, t_kill, load_robot(rig.manipulator.robot).a_max_rad_s2, settle_s=1.5)
