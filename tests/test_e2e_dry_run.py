@@ -10,8 +10,8 @@ import pytest
 
 from agrt.config import load_robot, load_rig
 from agrt.runtime.assemble import build_arms, build_scene
-from agrt.runtime.verify import collisions_in_log, placement_errors
-from drivers.sim_log import check_limits, load_sim_log
+from agrt.runtime.verify import collisions_in_log, command_limit_violations, placement_errors
+from drivers.sim_log import load_sim_log
 from e2e_util import agrt, policy_file, rig_copy
 
 from conftest import free_base_port
@@ -41,7 +41,7 @@ def test_dry_run_episode(tmp_path, robot):
     for role, p in rig.arms.items():
         log = load_sim_log(run / f"{role}.jsonl")
         assert len(log["t_ns"]) > 1000
-        assert check_limits(log, load_robot(p.robot)) == []
+        assert command_limit_violations(log, load_robot(p.robot)) == []
     # Arms vs arms vs table/obstacles, no padding: real contact only.
     assert collisions_in_log(run, build_scene(rig, kin, padding_m=0.0)) == []
     # The object went where the policy said, and the neck followed the head trajectory.
@@ -49,3 +49,5 @@ def test_dry_run_episode(tmp_path, robot):
     assert len(e["obj_pos"]) >= 10 and len(e["neck_pos"]) >= 10
     assert e["obj_pos"].max() <= 0.002 and np.degrees(e["obj_rot"].max()) <= 1.0
     assert e["neck_pos"].max() <= 0.002 and np.degrees(e["neck_rot"].max()) <= 1.0
+    # Chunks that find the arm at rest: their first waypoint is reached late (limits), not missed.
+    assert e["catch_up_pos"].max() <= 0.01

@@ -336,7 +336,8 @@ def test_fail_closed_variants_head_for_their_goal_inside_their_crop_box(tmp_path
     obs = meta.observation
     validate_output(out, meta, np.array(obs.crop_min_m), np.array(obs.crop_max_m))
     goal = np.array(ref.GOALS_WORLD_M[variant])
-    assert np.all(np.diff(np.linalg.norm(out.obj_pose9[:, :3] - goal, axis=1)) < 0)
+    dist = np.linalg.norm(out.obj_pose9[:, :3] - goal, axis=1)
+    assert np.all(np.diff(dist) <= 1e-6) and dist[-1] < dist[0] - 0.1  # heads for the goal, never away
     assert obs.crop_min_m[2] < goal[2] < obs.crop_max_m[2]
 
 

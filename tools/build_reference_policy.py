@@ -6,7 +6,7 @@ at (0, 0.18, 0), (0, 0, 0), (0.25, 0, 0); a blue box object (rgb (0.1, 0.3, 0.9)
 0.05 x 0.05 x 0.12 m, upright, yaw 0), already grasped and lifted when the policy starts.
 
 Behaviour, from the point cloud only:
-- object points: colour distance to the object colour < 0.25 (rgb); object centre
+- object points: chromaticity (rgb / sum) within 0.08 of the object's, brightness sum > 0.15; object centre
   p0 = ((min + max) / 2 in x and y, max_z - 0.06 in z) of those points (top face seen from above);
 - no object (fewer than 20 object points): p0 = the centroid of the 16 highest points and the
   same goal-directed chunk with terminate from that p0. This is a *documented guess*, not a
@@ -45,7 +45,10 @@ from agrt.policy.loader import save_policy  # noqa: E402
 from agrt.policy.metadata import ObservationSpec, PolicyMetadata  # noqa: E402
 
 OBJ_RGB = (0.1, 0.3, 0.9)
-COLOUR_TOL = 0.25
+# Segmentation by chromaticity (rgb / (r + g + b)): invariant to shading and texture gain,
+# which scale all three channels alike.
+CHROMA_TOL = 0.08
+MIN_BRIGHTNESS = 0.15  # r + g + b; darker pixels carry no reliable hue
 MIN_OBJ_POINTS = 20
 TOP_K_FALLBACK = 16
 HALF_HEIGHT_M = 0.06
@@ -76,12 +79,14 @@ class ReferencePolicy(nn.Module):
         self.register_buffer(
             "goal_world_m", torch.tensor(goal_world_m, dtype=torch.float32)
         )  # (3,)
-        self.register_buffer("obj_rgb", torch.tensor(OBJ_RGB, dtype=torch.float32))  # (3,)
+        rgb0 = torch.tensor(OBJ_RGB, dtype=torch.float32)
+        self.register_buffer("obj_chroma", rgb0 / rgb0.sum())  # (3,)
         self.register_buffer("rot6d_identity", torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]))  # (6,)
         self.horizon = horizon
         self.step_m = speed_m_s * dt_s
         self.nan_when_visible = nan_when_visible
-        self.colour_tol = COLOUR_TOL  # TorchScript reads constants from attributes, not globals
+        self.chroma_tol = CHROMA_TOL  # TorchScript reads constants from attributes, not globals
+        self.min_brightness = MIN_BRIGHTNESS
         self.min_obj_points = MIN_OBJ_POINTS
         self.top_k = TOP_K_FALLBACK
         self.half_height_m = HALF_HEIGHT_M
@@ -90,7 +95,10 @@ class ReferencePolicy(nn.Module):
         self, xyz_m: torch.Tensor, rgb: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Object centre (3,) in world and whether the object was seen (bool scalar)."""
-        mask = torch.linalg.vector_norm(rgb - self.obj_rgb, dim=1) < self.colour_tol  # (N,)
+        bright = rgb.sum(dim=1, keepdim=True)  # (N, 1)
+        chroma = rgb / torch.clamp(bright, min=1e-6)  # (N, 3)
+        mask = (torch.linalg.vector_norm(chroma - self.obj_chroma, dim=1) < self.chroma_tol) & (
+            bright[:, 0] > self.min_brightness)  # (N,)
         sel = mask.unsqueeze(1)  # (N, 1)
         lo = torch.where(sel, xyz_m, torch.full_like(xyz_m, 1e6)).amin(dim=0)  # (3,)
         hi = torch.where(sel, xyz_m, torch.full_like(xyz_m, -1e6)).amax(dim=0)  # (3,)

@@ -41,7 +41,7 @@ class Setpoint(Message):
     SPEC = {
         "arm": Str(max_len=64),
         "seq": I64,
-        "t_ns": I64,  # when it was generated (bus time base, ns)
+        "t_ns": I64,  # the time this commanded state is for (bus time base, ns)
         "deadline_ns": I64,  # must not be applied after this time
         "q_rad": Arr("f", ("n",)),
         "dq_rad_s": Arr("f", ("n",)),

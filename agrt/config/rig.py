@@ -114,6 +114,10 @@ class TaskConfig(StrictModel):
     termination_debounce_steps: int = Field(default=3, ge=1, le=50)
     max_duration_s: float = Field(default=60.0, gt=0, le=3600)
     max_consecutive_rejections: int = Field(default=3, ge=1, le=100)
+    # Execution horizon: a chunk runs at least this long before the next observation is
+    # taken (the receding-horizon step). Replanning on every frame with ~0.3 s of latency
+    # turns the policy into a delayed feedback loop that oscillates; 0.4 s = 4 policy steps.
+    replan_period_s: float = Field(default=0.4, ge=0.0, le=10.0)
 
 
 class StreamerConfig(StrictModel):
@@ -129,7 +133,13 @@ class PlannerConfig(StrictModel):
     ik_tol_rot_rad: float = Field(default=2e-3, gt=0, le=0.05)
     ik_max_iters: int = Field(default=60, ge=1, le=1000)
     speed_margin: float = Field(default=0.9, gt=0, le=1.0)  # fraction of v_max allowed in a chunk
-    step_margin_s: float = Field(default=0.05, ge=0, le=1.0)  # drop steps due sooner than this
+    # Drop steps due sooner than this: the first kept step must leave the tracker time to
+    # blend from the commanded state (a nearer one would be missed and chased).
+    step_margin_s: float = Field(default=0.2, ge=0, le=1.0)
+    # The first kept step may lie ahead of the commanded state by what the arm should have
+    # moved during the latency; the tracker catches up within limits (lagging, never jumping).
+    # The speed check of that first step therefore allows this much extra time.
+    start_slack_s: float = Field(default=0.1, ge=0, le=2.0)
     collision_padding_m: float = Field(default=0.01, ge=0, le=0.1)
 
 

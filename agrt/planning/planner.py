@@ -18,6 +18,7 @@ from agrt.planning.checks import StepFailure, first_limit_violation, first_speed
 from agrt.planning.grasp import ee_targets, head_targets, neck_flange_targets
 
 MANIP, NECK = "manip", "neck"
+FIRST_SEGMENT_SAMPLES = 3
 
 
 @dataclass
@@ -102,6 +103,7 @@ class MotionPlanner:
         res = self._plan_targets(t_ns, Ts_ee, Ts_flange, start, gripper_m)
         res.dropped_steps = dropped
         res.targets["Ts_world_obj"] = Ts_world_obj[keep]
+        res.targets["T_world_obj_step0"] = Ts_world_obj[0]  # the policy's view of "now" at t_obs
         res.timings_ms["total"] = (time.perf_counter() - t0) * 1e3
         return res
 
@@ -160,6 +162,7 @@ class MotionPlanner:
             if np.any(dts[r] <= 0):
                 f = StepFailure(r, 0, "timing", "first waypoint is not after the start state")
                 return PlanResult("reject", str(f), t_ns, q, grip, targets, failures + [f])
+            dts[r][0] += self.cfg.start_slack_s
         bad = self._kinematic_checks(MANIP, q[MANIP], start[MANIP][1], dts[MANIP])
         if bad:
             f = StepFailure(MANIP, *bad)
@@ -178,8 +181,16 @@ class MotionPlanner:
 
     def _collision_pass(self, q, start, failures) -> StepFailure | None:
         """Check every waypoint. A contact that involves the neck may be cured by holding the
-        neck (clip); one that remains, or involves only the manipulator, rejects the chunk."""
+        neck (clip); one that remains, or involves only the manipulator, rejects the chunk.
+        The blend from the start state to the first waypoint is sampled too: it is the one
+        segment that may be longer than a chunk step."""
         K = len(q[MANIP])
+        for s in np.linspace(0.0, 1.0, FIRST_SEGMENT_SAMPLES + 2)[1:-1]:
+            qs = {r: (1 - s) * start[r][1] + s * q[r][0] for r in (MANIP, NECK)}
+            contacts = self.scene.check(qs)
+            if contacts:
+                names = " / ".join(f"{c.a} vs {c.b}" for c in contacts[:3])
+                return StepFailure(MANIP, 0, "collision", f"predicted on the way to the first step: {names}")
         for k in range(K):
             contacts = self.scene.check({MANIP: q[MANIP][k], NECK: q[NECK][k]})
             if not contacts:

@@ -104,6 +104,13 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
         group.stop_all()
         report.save(run_dir / "report.json")
     _print_summary(report, rt if "rt" in locals() else None, say)
+    if dry_run and report.chunks:
+        from agrt.runtime.verify import summarize
+
+        try:
+            say("[agrt] simulator check: " + summarize(run_dir, rig, kin))
+        except AgrtError as e:  # a missing log must not hide the episode's own outcome
+            say(f"[agrt] simulator check unavailable: {e}")
     return code
 
 

@@ -38,6 +38,8 @@ class ChunkRecord:
     obj_pose9: list[list[float]]  # policy object targets (policy chunks only)
     pflange_pose9: list[list[float]]  # neck flange targets (policy chunks only)
     neck_clipped_from: int | None = None
+    q_rad: dict = field(default_factory=dict)  # role -> (K, n) planned joint waypoints
+    obj_step0_pose9: list[float] = field(default_factory=list)  # policy step 0 (due at t_obs)
 
 
 @dataclass

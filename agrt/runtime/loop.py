@@ -24,6 +24,7 @@ from agrt.runtime.latency import LatencyRecorder
 from agrt.runtime.pregrasp import pregrasp_targets
 
 log = logging.getLogger("agrt.runtime")
+PREFLIGHT_START_GAP_S = 10.0
 
 
 class Runtime:
@@ -93,7 +94,8 @@ class Runtime:
             T_to_pose9(tg["Ts_world_ee"]).tolist() if "Ts_world_ee" in tg else [],
             T_to_pose9(tg["Ts_world_obj"]).tolist() if "Ts_world_obj" in tg else [],
             T_to_pose9(tg["Ts_world_pflange"]).tolist() if "Ts_world_pflange" in tg else [],
-            clipped))
+            clipped, {a: res.q_rad[a].tolist() for a in arms},
+            T_to_pose9(tg["T_world_obj_step0"]).tolist() if "T_world_obj_step0" in tg else []))
 
     async def _execute(self, res: PlanResult, kind: str) -> None:
         """Send a scripted plan (home / pre-grasp) and wait until it has been tracked."""
@@ -179,6 +181,11 @@ class Runtime:
             want = self.planner.kin[role].config.joint_names
             if info.joint_names != want:
                 raise AgrtError(f"driver '{role}' reports joints {info.joint_names}, config expects {want}")
+        try:  # the camera is a peer like the drivers: wait for it while connecting
+            await self.frames.get(timeout_s=self.rig.drivers.connect_timeout_s)
+        except asyncio.TimeoutError:
+            raise PerceptionError(f"no frame from camera '{self.rig.camera.name}' within "
+                                  f"{self.rig.drivers.connect_timeout_s:.0f} s of connecting") from None
         self._enter(State.ARM)
         for role in (MANIP, NECK):
             await asyncio.to_thread(driver_control, self.bus, role, "enable", "episode start")
@@ -193,12 +200,13 @@ class Runtime:
         obs = await self.observe()
         out = await self.infer(obs)
         t_end, q_lift = segments.end_state
-        self.planner.attach_grasped(self.rig.task)  # the chunk will run with the object in hand
-        try:
-            res = await self.plan(out, obs, {MANIP: (obs.t_obs_ns - 1, q_lift),
-                                             NECK: (obs.t_obs_ns - 1, start[NECK][1])}, now=obs.t_obs_ns)
-        finally:
-            self.planner.scene.detach(MANIP)
+        # The object is still on the table in this observation, so the chunk does not start
+        # where the lift ends: check every step (IK, limits, step-to-step speed, collisions of
+        # both arms) but not the speed from the lift pose to the first step, and without the
+        # object in hand (it would touch the table it stands on).
+        t_from = obs.t_obs_ns - int(PREFLIGHT_START_GAP_S * 1e9)
+        res = await self.plan(out, obs, {MANIP: (t_from, q_lift), NECK: (t_from, start[NECK][1])},
+                              now=obs.t_obs_ns)
         if not res.ok:
             raise PlanningError(f"preflight: the policy's first chunk is infeasible: {res.reason}")
         self.say(f"[agrt] preflight ok: first chunk {res.outcome}, policy {self.lat.medians().get('policy', 0):.1f} ms")
@@ -216,7 +224,9 @@ class Runtime:
         self._enter(State.MOTION)
         task = self.rig.task
         above, rejections = 0, 0
+        next_obs_ns = 0
         while True:
+            await self._sleep_until(next_obs_ns)  # let the current chunk run (receding horizon)
             self._check_peers()
             if time.monotonic() - t_start > task.max_duration_s:
                 raise SafetyStop(f"episode exceeded max_duration_s = {task.max_duration_s} s without terminating")
@@ -244,6 +254,7 @@ class Runtime:
                 rejections = 0
                 self.command_streamer("resume", "new chunk")
                 self._send(res, "policy", obs.t_obs_ns)
+                next_obs_ns = now_ns() + int(task.replan_period_s * 1e9)
                 self.report.chunks_executed += res.outcome == "execute"
                 self.report.chunks_clipped += res.outcome == "clip"
                 if res.outcome == "clip":

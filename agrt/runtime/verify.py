@@ -22,6 +22,11 @@ def _interp_q(log: dict, t_ns: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_ns, t, q[:, j]) for j in range(q.shape[1])], axis=1)
 
 
+def _at_rest(log: dict, t_ns: int) -> bool:
+    i = min(int(np.searchsorted(log["t_ns"], t_ns)), len(log["t_ns"]) - 1)
+    return bool(np.all(np.abs(log["dq_cmd"][i]) < 1e-6))
+
+
 def reached_waypoints(report: dict) -> list[tuple[dict, np.ndarray]]:
     """(chunk, mask of reached waypoints) for every policy chunk."""
     chunks = [c for c in report["chunks"] if c["kind"] == "policy"]
@@ -36,22 +41,37 @@ def reached_waypoints(report: dict) -> list[tuple[dict, np.ndarray]]:
 
 def placement_errors(run_dir: Path, kin: dict, T_obj_ee: np.ndarray) -> dict[str, np.ndarray]:
     """Position (m) and rotation (rad) errors of the carried object (manip) and of the neck
-    flange at reached waypoints. Returns arrays ``obj_pos``, ``obj_rot``, ``neck_pos``, ``neck_rot``."""
+    flange at reached waypoints. Returns arrays ``obj_pos``, ``obj_rot``, ``neck_pos``, ``neck_rot`` and
+    ``catch_up_pos`` (first waypoints of chunks that found the arm at rest)."""
     from drivers.sim_log import load_sim_log
 
     report = load_report(run_dir / "report.json")
     logs = {r: load_sim_log(run_dir / f"{r}.jsonl") for r in (MANIP, NECK)}
     T_ee_obj = inv_T(T_obj_ee)
-    errs: dict[str, list[float]] = {"obj_pos": [], "obj_rot": [], "neck_pos": [], "neck_rot": []}
+    errs: dict[str, list[float]] = {"obj_pos": [], "obj_rot": [], "neck_pos": [], "neck_rot": [],
+                                    "catch_up_pos": []}
     for c, mask in reached_waypoints(report):
         t = np.asarray(c["t_ns"], dtype=np.int64)[mask]
         if len(t) == 0:
             continue
+        if _at_rest(logs[MANIP], c["sent_ns"]):
+            # A chunk that finds the arm at rest asks for constant-velocity motion from its
+            # observation time: its first waypoint needs more acceleration than the limits
+            # allow, and the arm arrives late by design. Reported apart, not hidden.
+            T0 = pose9_to_T(np.asarray(c["obj_pose9"][0]))
+            q0 = _interp_q(logs[MANIP], t[:1])[0]
+            errs["catch_up_pos"].append(pose_error(kin[MANIP].fk_ee(q0) @ T_ee_obj, T0)[0])
+            mask = mask.copy()
+            mask[0] = False
+            t = t[1:]
+            if len(t) == 0:
+                continue
         qm = _interp_q(logs[MANIP], t)
         qn = _interp_q(logs[NECK], t)
         Ts_obj = pose9_to_T(np.asarray(c["obj_pose9"])[mask])
         Ts_fl = pose9_to_T(np.asarray(c["pflange_pose9"])[mask])
-        n_neck = len(t) if c["neck_clipped_from"] is None else min(len(t), c["neck_clipped_from"])
+        n_neck = int(np.count_nonzero(mask[: c["neck_clipped_from"]])) if c["neck_clipped_from"] is not None \
+            else len(t)
         for k in range(len(t)):
             dp, dr = pose_error(kin[MANIP].fk_ee(qm[k]) @ T_ee_obj, Ts_obj[k])
             errs["obj_pos"].append(dp)
@@ -79,10 +99,44 @@ def collisions_in_log(run_dir: Path, scene, every: int = 5) -> list[tuple[int, s
 
 
 def summarize(run_dir: Path, rig, kin) -> str:
+    """One line per arm for people: how closely the simulated arms followed the policy."""
     e = placement_errors(run_dir, kin, rig.task.T_obj_ee.T())
     if len(e["obj_pos"]) == 0:
         return "no policy waypoint was reached"
-    return (f"object at {len(e['obj_pos'])} reached waypoints: max {e['obj_pos'].max() * 1e3:.2f} mm / "
-            f"{np.degrees(e['obj_rot'].max()):.3f} deg; neck at {len(e['neck_pos'])}: max "
-            f"{e['neck_pos'].max() * 1e3 if len(e['neck_pos']) else float('nan'):.2f} mm / "
-            f"{np.degrees(e['neck_rot'].max()) if len(e['neck_rot']) else float('nan'):.3f} deg")
+
+    def worst(key: str, scale: float) -> str:
+        return f"{e[key].max() * scale:.3f}" if len(e[key]) else "n/a"
+
+    return (f"object at {len(e['obj_pos'])} reached waypoints: max {worst('obj_pos', 1e3)} mm / "
+            f"{worst('obj_rot', 180 / np.pi)} deg; neck at {len(e['neck_pos'])}: max {worst('neck_pos', 1e3)} mm / "
+            f"{worst('neck_rot', 180 / np.pi)} deg; first waypoints after rest ({len(e['catch_up_pos'])}): "
+            f"max {worst('catch_up_pos', 1e3)} mm late")
+
+
+def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: float = 0.05) -> list[str]:
+    """Position, velocity and acceleration limits of the applied command stream.
+
+    Derivatives are differences over ``window_s`` (10 ms): a physical acceleration, not the
+    2 ms finite difference that turns a 10 µrad re-sync after a late setpoint into 10 rad/s².
+    """
+    t = log["t_ns"] / 1e9
+    q = log["q_cmd"]
+    if len(t) < 3:
+        return []
+    out = []
+    lo, hi = robot_cfg.q_min_rad, robot_cfg.q_max_rad
+    bad = np.argwhere((q < lo - 1e-9) | (q > hi + 1e-9))
+    if len(bad):
+        i, j = bad[0]
+        out.append(f"position of joint {j} = {q[i, j]:.4f} outside [{lo[j]:.4f}, {hi[j]:.4f}] at t = {t[i] - t[0]:.3f} s")
+    w = max(1, int(round(window_s / float(np.median(np.diff(t))))))
+    v = (q[w:] - q[:-w]) / (t[w:] - t[:-w])[:, None]
+    tv = 0.5 * (t[w:] + t[:-w])
+    a = (v[w:] - v[:-w]) / (tv[w:] - tv[:-w])[:, None]
+    for name, x, lim in (("velocity", v, robot_cfg.v_max_rad_s), ("acceleration", a, robot_cfg.a_max_rad_s2)):
+        over = np.abs(x) > lim * (1 + tol) + 1e-9
+        if np.any(over):
+            i, j = np.argwhere(over)[0]
+            out.append(f"{name} of joint {j} reaches {x[i, j]:+.3f} (limit {lim[j]:.3f}) over {w} ticks, "
+                       f"{int(over.sum())} sample(s) over")
+    return out

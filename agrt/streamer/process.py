@@ -127,7 +127,9 @@ class Streamer:
         for r, (qr, dq, ddq) in q.items():
             tr = self.trackers[r]
             self.seq[r] += 1
-            sp = Setpoint(r, self.seq[r], t_ns, deadline, qr, dq, ddq, tr.gripper,
+            # Stamped with the time the commanded state belongs to (one tick ahead, on the
+            # tracker's exact grid), so q, dq, ddq and t_ns are mutually consistent.
+            sp = Setpoint(r, self.seq[r], tr.t_cmd_ns, deadline, qr, dq, ddq, tr.gripper,
                           -1 if tr.plan_id is None else tr.plan_id)
             self._pubs[r].put(sp.encode())
 

@@ -11,15 +11,17 @@ flange_link: flange         # z out of the flange
 #   on the wrist (2.4 rad/s); all above the RDK's minimum settable normal limit 0.8727.
 # - acceleration (not published, robots.md §2.1): 3.0 rad/s^2, the RDK NRT examples' max_acc;
 #   5.0 rad/s^2 on the wrist (lighter links, as Flexiv's Cartesian "safe" 5.0 rad/s^2).
-# - jerk (not published): 30 rad/s^3 (50 wrist), full acceleration in 0.1 s.
+# - jerk (not published): 120.0/200.0 rad/s^3 (wrist second), i.e. full acceleration in 25 ms. A
+#   0.1 s ramp (the first choice) made the streamer a low-pass filter of ~0.3 s that lagged
+#   chunk corrections by centimetres; 25 ms still keeps every setpoint step smooth.
 joints:
-  - {name: joint1, position_rad: [-2.7425, 2.7425], velocity_rad_s: 1.5, acceleration_rad_s2: 3.0, jerk_rad_s3: 30.0}
-  - {name: joint2, position_rad: [-2.2189, 2.2189], velocity_rad_s: 1.5, acceleration_rad_s2: 3.0, jerk_rad_s3: 30.0}
-  - {name: joint3, position_rad: [-2.9171, 2.9171], velocity_rad_s: 1.7, acceleration_rad_s2: 3.0, jerk_rad_s3: 30.0}
-  - {name: joint4, position_rad: [-1.8175, 2.6378], velocity_rad_s: 1.7, acceleration_rad_s2: 3.0, jerk_rad_s3: 30.0}
-  - {name: joint5, position_rad: [-2.9171, 2.9171], velocity_rad_s: 2.4, acceleration_rad_s2: 5.0, jerk_rad_s3: 50.0}
-  - {name: joint6, position_rad: [-1.3463, 4.4879], velocity_rad_s: 2.4, acceleration_rad_s2: 5.0, jerk_rad_s3: 50.0}
-  - {name: joint7, position_rad: [-2.9171, 2.9171], velocity_rad_s: 2.4, acceleration_rad_s2: 5.0, jerk_rad_s3: 50.0}
+  - {name: joint1, position_rad: [-2.7425, 2.7425], velocity_rad_s: 1.5, acceleration_rad_s2: 3.0, jerk_rad_s3: 120.0}
+  - {name: joint2, position_rad: [-2.2189, 2.2189], velocity_rad_s: 1.5, acceleration_rad_s2: 3.0, jerk_rad_s3: 120.0}
+  - {name: joint3, position_rad: [-2.9171, 2.9171], velocity_rad_s: 1.7, acceleration_rad_s2: 3.0, jerk_rad_s3: 120.0}
+  - {name: joint4, position_rad: [-1.8175, 2.6378], velocity_rad_s: 1.7, acceleration_rad_s2: 3.0, jerk_rad_s3: 120.0}
+  - {name: joint5, position_rad: [-2.9171, 2.9171], velocity_rad_s: 2.4, acceleration_rad_s2: 5.0, jerk_rad_s3: 200.0}
+  - {name: joint6, position_rad: [-1.3463, 4.4879], velocity_rad_s: 2.4, acceleration_rad_s2: 5.0, jerk_rad_s3: 200.0}
+  - {name: joint7, position_rad: [-2.9171, 2.9171], velocity_rad_s: 2.4, acceleration_rad_s2: 5.0, jerk_rad_s3: 200.0}
 # Home: in the rig placement (base at world (0.30, -0.40, -0.02), yaw +90 deg) the TCP is at
 # world (0.300, 0.050, 0.250) pointing straight down, flange at z 0.405; every joint >= 0.43 rad
 # from its limit (joint4 is the closest); collision-free.

@@ -12,15 +12,16 @@ flange_link: tool0          # z out of the flange (UR controller all-zeros TCP)
 #   limit): the policy's object speeds (<0.5 m/s) need less; the margin is for tracking.
 # - acceleration (not published, robots.md §1.3): 4.0 rad/s^2, ~3x the UR script movej
 #   default (1.4 rad/s^2), reaches full speed in ~0.4 s; 8.0 rad/s^2 on the light wrist.
-# - jerk (not published): 40 rad/s^3 (80 wrist), i.e. full acceleration in 0.1 s, which
-#   keeps the 2 ms servoJ stream smooth without clipping policy motions.
+# - jerk (not published): 160.0/320.0 rad/s^3 (wrist second), i.e. full acceleration in 25 ms. A
+#   0.1 s ramp (the first choice) made the streamer a low-pass filter of ~0.3 s that lagged
+#   chunk corrections by centimetres; 25 ms still keeps every setpoint step smooth.
 joints:
-  - {name: shoulder_pan_joint,  position_rad: [-6.2, 6.2], velocity_rad_s: 1.6, acceleration_rad_s2: 4.0, jerk_rad_s3: 40.0}
-  - {name: shoulder_lift_joint, position_rad: [-6.2, 6.2], velocity_rad_s: 1.6, acceleration_rad_s2: 4.0, jerk_rad_s3: 40.0}
-  - {name: elbow_joint,         position_rad: [-3.06, 3.06], velocity_rad_s: 1.6, acceleration_rad_s2: 4.0, jerk_rad_s3: 40.0}
-  - {name: wrist_1_joint,       position_rad: [-6.2, 6.2], velocity_rad_s: 2.0, acceleration_rad_s2: 8.0, jerk_rad_s3: 80.0}
-  - {name: wrist_2_joint,       position_rad: [-6.2, 6.2], velocity_rad_s: 2.0, acceleration_rad_s2: 8.0, jerk_rad_s3: 80.0}
-  - {name: wrist_3_joint,       position_rad: [-6.2, 6.2], velocity_rad_s: 2.0, acceleration_rad_s2: 8.0, jerk_rad_s3: 80.0}
+  - {name: shoulder_pan_joint,  position_rad: [-6.2, 6.2], velocity_rad_s: 1.6, acceleration_rad_s2: 4.0, jerk_rad_s3: 160.0}
+  - {name: shoulder_lift_joint, position_rad: [-6.2, 6.2], velocity_rad_s: 1.6, acceleration_rad_s2: 4.0, jerk_rad_s3: 160.0}
+  - {name: elbow_joint,         position_rad: [-3.06, 3.06], velocity_rad_s: 1.6, acceleration_rad_s2: 4.0, jerk_rad_s3: 160.0}
+  - {name: wrist_1_joint,       position_rad: [-6.2, 6.2], velocity_rad_s: 2.0, acceleration_rad_s2: 8.0, jerk_rad_s3: 320.0}
+  - {name: wrist_2_joint,       position_rad: [-6.2, 6.2], velocity_rad_s: 2.0, acceleration_rad_s2: 8.0, jerk_rad_s3: 320.0}
+  - {name: wrist_3_joint,       position_rad: [-6.2, 6.2], velocity_rad_s: 2.0, acceleration_rad_s2: 8.0, jerk_rad_s3: 320.0}
 # Home: in the rig placement (base at world (0.30, -0.40, -0.02), yaw +90 deg) the TCP is at
 # world (0.300, 0.000, 0.250) pointing straight down, tool0 at z 0.402; elbow up, wrist_2 at
 # -pi/2 (no wrist singularity; smallest Jacobian singular value 0.24); collision-free.

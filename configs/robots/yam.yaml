@@ -10,14 +10,16 @@ flange_link: flange         # i2rt `gripper` frame; the camera looks along -z of
 #   < 1-2 rad/s; the motors' encoding ranges (10 / 30 rad/s) are not rated speeds.
 # - acceleration (not published): 6.0 rad/s^2 (10 wrist) - a light arm (4.3 kg) with a
 #   0.1 kg payload; enough to follow head motion, low enough to keep the image sharp.
-# - jerk (not published): 60 rad/s^3 (100 wrist), full acceleration in 0.1 s.
+# - jerk (not published): 240.0/400.0 rad/s^3 (wrist second), i.e. full acceleration in 25 ms. A
+#   0.1 s ramp (the first choice) made the streamer a low-pass filter of ~0.3 s that lagged
+#   chunk corrections by centimetres; 25 ms still keeps every setpoint step smooth.
 joints:
-  - {name: joint1, position_rad: [-2.568, 3.0916], velocity_rad_s: 2.0, acceleration_rad_s2: 6.0, jerk_rad_s3: 60.0}
-  - {name: joint2, position_rad: [0.05, 3.6152], velocity_rad_s: 2.0, acceleration_rad_s2: 6.0, jerk_rad_s3: 60.0}
-  - {name: joint3, position_rad: [0.05, 3.0916], velocity_rad_s: 2.0, acceleration_rad_s2: 6.0, jerk_rad_s3: 60.0}
-  - {name: joint4, position_rad: [-1.643, 1.5208], velocity_rad_s: 3.0, acceleration_rad_s2: 10.0, jerk_rad_s3: 100.0}
-  - {name: joint5, position_rad: [-1.5208, 1.5208], velocity_rad_s: 3.0, acceleration_rad_s2: 10.0, jerk_rad_s3: 100.0}
-  - {name: joint6, position_rad: [-2.0444, 2.0444], velocity_rad_s: 3.0, acceleration_rad_s2: 10.0, jerk_rad_s3: 100.0}
+  - {name: joint1, position_rad: [-2.568, 3.0916], velocity_rad_s: 2.0, acceleration_rad_s2: 6.0, jerk_rad_s3: 240.0}
+  - {name: joint2, position_rad: [0.05, 3.6152], velocity_rad_s: 2.0, acceleration_rad_s2: 6.0, jerk_rad_s3: 240.0}
+  - {name: joint3, position_rad: [0.05, 3.0916], velocity_rad_s: 2.0, acceleration_rad_s2: 6.0, jerk_rad_s3: 240.0}
+  - {name: joint4, position_rad: [-1.643, 1.5208], velocity_rad_s: 3.0, acceleration_rad_s2: 10.0, jerk_rad_s3: 400.0}
+  - {name: joint5, position_rad: [-1.5208, 1.5208], velocity_rad_s: 3.0, acceleration_rad_s2: 10.0, jerk_rad_s3: 400.0}
+  - {name: joint6, position_rad: [-2.0444, 2.0444], velocity_rad_s: 3.0, acceleration_rad_s2: 10.0, jerk_rad_s3: 400.0}
 # Home: in the rig placement (base at world (-0.35, 0.05, 0.20), yaw 0) the left optical
 # frame (URDF zedm_left_optical, flange (0, -0.0315, -0.040)) is at world (-0.091, 0.072, 0.342)
 # looking 45 deg down, its axis meeting the table plane z = 0 at (0.25, 0.10); image upright.

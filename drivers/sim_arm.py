@@ -1,0 +1,212 @@
+"""Kinematic arm simulator behind the driver contract (DESIGN §8), runnable as a process.
+
+The simulated arm follows each written command within its own limits: every period it
+moves toward the commanded position (``tracking: exact`` reaches it in one period,
+``first_order`` with time constant ``tau_s``) with velocity and acceleration clipped to the
+robot's limits and positions clipped to the joint range. The gripper width moves toward the
+command at the configured maximum speed. While disabled the arm stands still.
+
+Every applied command and the state measured in that tick go to a JSONL log
+(``--log``, format in :mod:`drivers.sim_log`), flushed at least every 0.2 s.
+
+    python -m drivers.sim_arm --rig configs/rigs/ur5_yam.yaml --arm manip --log runs/x/manip.jsonl \
+        [--setpoint-timeout-s 0.1] [--auto-enable] [--exit-when-parent-dies]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrt.bus.messages import ControlReply, ControlRequest
+from agrt.clock import now_ns
+from agrt.config import load_rig, load_robot
+from agrt.config.rig import BusConfig
+from agrt.config.robot import RobotConfig
+from agrt.errors import AgrtError, DriverError
+from drivers.base import DriverBase, serve
+from drivers.registry import register
+from drivers.sim_log import JsonlWriter
+
+log = logging.getLogger("drivers.sim_arm")
+TRACKING = ("exact", "first_order")
+# Below the streamer's default (50): the simulator stands in for an RT controller. Measured on
+# a loaded 2-vCPU VM, 500 Hz: SCHED_OTHER p99.9 6 ms / max 78 ms; SCHED_FIFO p99.9 0.14 ms.
+DEFAULT_RT_PRIORITY = 40
+
+
+def _floats(x) -> list[float]:
+    return [float(v) for v in x]
+
+
+@register("sim")
+class SimArmDriver(DriverBase):
+    """Kinematic simulator; ``log_path`` (optional) receives the JSONL log."""
+
+    HW_PARAMS = {"initial_q_rad": None, "tracking": "exact", "tau_s": 0.02}
+
+    def __init__(self, robot: RobotConfig, arm: str, bus: BusConfig, params: dict[str, Any] | None = None,
+                 *, log_path: str | Path | None = None):
+        super().__init__(robot, arm, bus, params)
+        hp = self.hw_params
+        where = f"sim driver '{arm}' ({robot.name})"
+        if hp["tracking"] not in TRACKING:
+            raise DriverError(f"{where}: param 'tracking' = {hp['tracking']!r}; allowed: {list(TRACKING)}")
+        if not 0 < float(hp["tau_s"]) <= 1.0:
+            raise DriverError(f"{where}: param 'tau_s' = {hp['tau_s']!r} outside (0, 1] s")
+        q0 = robot.q_home_rad if hp["initial_q_rad"] is None else np.asarray(hp["initial_q_rad"], dtype=float)
+        if q0.shape != (self.dof,) or not np.all(np.isfinite(q0)):
+            raise DriverError(f"{where}: param 'initial_q_rad' needs {self.dof} finite values, got {q0.tolist()}")
+        self._q0 = q0
+        self.log_path = Path(log_path) if log_path else None
+        self._log: JsonlWriter | None = None
+        self._hw_enabled = False
+
+    # ------------------------------------------------------------------ hooks
+    def hw_connect(self) -> None:
+        self._q, self._dq = self._q0.copy(), np.zeros(self.dof)
+        self._t_adv: float | None = None
+        g = self.robot.gripper
+        self._grip = g.open_width_m if self.has_gripper else None
+        self._grip_target = self._grip
+        self._t_read_ns = now_ns()
+        if self.log_path is not None:
+            self._log = JsonlWriter(self.log_path)
+            r = self.robot
+            self._log.write({"type": "header", "arm": self.arm, "robot": r.name, "driver_kind": self.kind,
+                             "joint_names": r.joint_names, "period_s": self.period_s,
+                             "q_min_rad": _floats(self.q_min_rad), "q_max_rad": _floats(self.q_max_rad),
+                             "v_max_rad_s": _floats(self.v_max_rad_s), "a_max_rad_s2": _floats(self.a_max_rad_s2),
+                             "t0_ns": self._t_read_ns})
+
+    def hw_read(self):
+        self._t_read_ns = now_ns()
+        if self._log is not None:
+            self._log.maybe_flush()
+        return self._q.copy(), self._dq.copy(), np.zeros(self.dof), self._grip
+
+    def hw_write(self, q_rad, dq_rad_s, ddq_rad_s2, gripper_m) -> None:
+        q_meas, dq_meas, grip_meas = self._q, self._dq, self._grip
+        self._advance(q_rad, gripper_m)
+        if self._log is not None:
+            c = self.cmd
+            self._log.write({
+                "type": "cmd", "t_ns": c.t_ns, "tick": c.tick, "seq": c.seq, "plan_id": c.plan_id, "src": c.source,
+                "t_sp_ns": c.t_setpoint_ns,
+                "q_cmd": _floats(q_rad), "dq_cmd": _floats(dq_rad_s), "ddq_cmd": _floats(ddq_rad_s2),
+                "gripper_cmd": gripper_m, "t_meas_ns": self._t_read_ns, "q_meas": _floats(q_meas),
+                "dq_meas": _floats(dq_meas), "gripper_meas": grip_meas, "mode": self.mode, "clamped": c.clamped})
+
+    def hw_enable(self) -> None:
+        self._hw_enabled = True
+
+    def hw_disable(self) -> None:
+        self._hw_enabled = False
+        self._dq = np.zeros(self.dof)  # brakes
+
+    def hw_close(self) -> None:
+        if self._log is not None:
+            self._log.write({"type": "summary", "t_ns": now_ns(), "loop": self.loop_stats(),
+                             "clamps": self.clamps, "rejected": self.rejected, "superseded": self.superseded,
+                             "watchdog_trips": self.watchdog_trips, "last_applied_seq": self.last_applied_seq})
+            self._log.close()
+
+    def on_event(self, text: str) -> None:
+        if self._log is not None:
+            self._log.write({"type": "event", "t_ns": now_ns(), "text": text})
+
+    def flush_log(self) -> None:
+        if self._log is not None:
+            self._log.flush()
+
+    # ------------------------------------------------------------------ the simulated arm
+    def _advance(self, q_cmd: np.ndarray, gripper_m: float | None) -> None:
+        """One period of motion toward ``q_cmd`` within the velocity limits.
+
+        ``exact``: moves to the command if it lies within ``v_max * elapsed`` (the streamer's
+        commands respect the limits, so this is exact tracking), else by that much, never past
+        it: no overshoot when a tick is late or two setpoints arrive in one tick. The command
+        stream's own acceleration is checked from the log (``sim_log.check_limits``).
+        ``first_order``: additionally lags with time constant ``tau_s`` and clips acceleration.
+        """
+        P = self.period_s
+        t = time.monotonic()
+        elapsed = P if self._t_adv is None else min(max(t - self._t_adv, 0.5 * P), 3.0 * P)
+        self._t_adv = t
+        if self.hw_params["tracking"] == "exact":
+            step = self.v_max_rad_s * elapsed
+            q1 = np.clip(self._q + np.clip(q_cmd - self._q, -step, step), self.q_min_rad, self.q_max_rad)
+        else:
+            tau = max(P, float(self.hw_params["tau_s"]))
+            v = np.clip((q_cmd - self._q) / tau, -self.v_max_rad_s, self.v_max_rad_s)
+            dv = self.a_max_rad_s2 * elapsed
+            v = np.clip(v, self._dq - dv, self._dq + dv)
+            q1 = np.clip(self._q + v * elapsed, self.q_min_rad, self.q_max_rad)
+        self._q, self._dq = q1, (q1 - self._q) / elapsed
+        if self.has_gripper:
+            if gripper_m is not None:
+                self._grip_target = gripper_m
+            step = self.robot.gripper.max_speed_m_s * P
+            self._grip = float(self._grip + np.clip(self._grip_target - self._grip, -step, step))
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m drivers.sim_arm", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
+    ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
+    ap.add_argument("--log", type=Path, help="JSONL log of applied commands and measured states")
+    ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
+    ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
+    ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
+    ap.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY,
+                    help=f"SCHED_FIFO priority of the servo thread, 0: off (default {DEFAULT_RT_PRIORITY}; "
+                         "falls back to normal scheduling where not permitted)")
+    ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
+    ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
+    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
+    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap
+
+
+def build(args: argparse.Namespace) -> SimArmDriver:
+    rig = load_rig(args.rig)
+    robot = load_robot(args.robot or rig.arms[args.arm].robot)
+    over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
+    bus = BusConfig(**{**rig.bus.model_dump(), **over})
+    params = {"setpoint_timeout_s": args.setpoint_timeout_s, "state_rate_hz": args.state_rate_hz,
+              "realtime_priority": args.rt_priority}
+    return SimArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None},
+                        log_path=args.log)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        driver = build(args)
+    except AgrtError as e:
+        print(f"sim_arm: {e}", file=sys.stderr)
+        return 2
+
+    def on_started(d: DriverBase) -> None:
+        if args.auto_enable:
+            rep = ControlReply.decode(d.handle_control(ControlRequest("enable", "--auto-enable").encode()))
+            log.info("auto-enable: %s (%s)", rep.message, rep.mode)
+
+    try:
+        return serve(driver, exit_when_parent_dies=args.exit_when_parent_dies, on_started=on_started)
+    except AgrtError as e:
+        print(f"sim_arm: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
