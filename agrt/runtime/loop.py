@@ -25,6 +25,7 @@ from agrt.runtime.pregrasp import pregrasp_targets
 
 log = logging.getLogger("agrt.runtime")
 PREFLIGHT_START_GAP_S = 10.0
+ANCHOR_EPS_NS = 5_000_000  # re-anchored step 0 lands this far past the step margin
 
 
 class Runtime:
@@ -139,10 +140,12 @@ class Runtime:
         validate_output(out, self.meta, np.asarray(self.rig.workspace.min_m), np.asarray(self.rig.workspace.max_m))
         return out
 
-    async def plan(self, out, obs, start, now: int | None = None) -> PlanResult:
+    async def plan(self, out, obs, start, now: int | None = None, t_anchor_ns: int | None = None) -> PlanResult:
+        """Plan a chunk whose step 0 is due at ``t_anchor_ns`` (default: the observation time)."""
         t0 = time.perf_counter()
         res = await asyncio.to_thread(
-            self.planner.plan_chunk, out.Ts_world_obj(), out.Ts_head0_head(), obs.t_obs_ns, self.meta.dt_s,
+            self.planner.plan_chunk, out.Ts_world_obj(), out.Ts_head0_head(),
+            obs.t_obs_ns if t_anchor_ns is None else t_anchor_ns, self.meta.dt_s,
             now_ns() if now is None else now, obs.T_world_head, start)
         self.lat.add("planning", (time.perf_counter() - t0) * 1e3)
         return res
@@ -249,7 +252,14 @@ class Runtime:
                 self._enter(State.TERMINATE)
                 self.say(f"[agrt] termination flag above {self.threshold} for {above} steps")
                 return
-            res = await self.plan(out, obs, self._start())
+            anchor = None
+            if self.peers.at_rest_since(obs.t_obs_ns):
+                # Nothing moved since the frame was exposed, so it still shows the present:
+                # start the chunk now from its step 0 (where everything is) instead of asking
+                # the resting arms to catch up with steps timed from the exposure.
+                now = now_ns()
+                anchor = now + int(self.planner.cfg.step_margin_s * 1e9) + ANCHOR_EPS_NS
+            res = await self.plan(out, obs, self._start(), t_anchor_ns=anchor)
             if res.ok:
                 rejections = 0
                 self.command_streamer("resume", "new chunk")

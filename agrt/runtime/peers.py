@@ -17,6 +17,8 @@ from agrt.clock import now_ns
 from agrt.errors import BusError, DecodeError, DriverError
 from agrt.perception.state_history import JointStateHistory
 
+REST_RAD_S = 1e-4  # commanded joint speed below which an arm counts as at rest
+
 
 class PeerWatch:
     """Tracks drivers (roles ``manip``/``neck``) and the streamer. Thread-safe."""
@@ -32,6 +34,7 @@ class PeerWatch:
         self._seen_alive: set[str] = set()
         self._lock = threading.Lock()
         self.fatal: str | None = None
+        self.last_motion_ns = 0  # last streamer status with any commanded joint moving
         for r in roles:
             bus.subscribe(bus.keys.state(r), ArmState, self._on_state)
             bus.watch_alive(bus.keys.alive(r), self._on_alive)
@@ -46,7 +49,13 @@ class PeerWatch:
         self.history[st.arm].append(st.t_ns, st.q_rad)
 
     def _on_streamer(self, st: StreamerStatus) -> None:
+        if np.any(np.abs(np.nan_to_num(st.dq_cmd_rad_s)) > REST_RAD_S) or st.mode == "stopping":
+            self.last_motion_ns = st.t_ns
         self.streamer = st
+
+    def at_rest_since(self, t_ns: int) -> bool:
+        """True when the streamer has commanded no motion of any arm since ``t_ns``."""
+        return self.streamer is not None and self.last_motion_ns < t_ns
 
     def _on_alive(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 2)[-2]

@@ -23,8 +23,8 @@ def _interp_q(log: dict, t_ns: np.ndarray) -> np.ndarray:
 
 
 def _at_rest(log: dict, t_ns: int) -> bool:
-    i = min(int(np.searchsorted(log["t_ns"], t_ns)), len(log["t_ns"]) - 1)
-    return bool(np.all(np.abs(log["dq_cmd"][i]) < 1e-6))
+    i = min(max(int(np.searchsorted(log["t_ns"], t_ns)) - 1, 0), len(log["t_ns"]) - 1)  # last before t_ns
+    return bool(np.all(np.abs(log["dq_cmd"][i]) < 1e-3))  # rad/s
 
 
 def reached_waypoints(report: dict) -> list[tuple[dict, np.ndarray]]:
@@ -137,6 +137,8 @@ def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: 
         over = np.abs(x) > lim * (1 + tol) + 1e-9
         if np.any(over):
             i, j = np.argwhere(over)[0]
-            out.append(f"{name} of joint {j} reaches {x[i, j]:+.3f} (limit {lim[j]:.3f}) over {w} ticks, "
+            k = i + w if name == "acceleration" else i + w // 2
+            out.append(f"{name} of joint {j} reaches {x[i, j]:+.3f} (limit {lim[j]:.3f}) over {w} ticks at "
+                       f"t = {t[k] - t[0]:.3f} s (seq {log['seq'][k]}, {log['src'][k]}), "
                        f"{int(over.sum())} sample(s) over")
     return out
