@@ -14,6 +14,7 @@ import pytest
 
 from agrt.config import load_rig, load_robot
 from agrt.config.load import REPO_ROOT
+from agrt.runtime.verify import command_limit_violations
 from drivers.sim_log import load_sim_log
 from e2e_util import agrt, policy_file, rig_copy
 
@@ -61,7 +62,7 @@ def _wait_for(proc, path, text, timeout_s=90.0):
     raise AssertionError(f"'{text}' not seen in {path}:\n{path.read_text()[-3000:]}")
 
 
-def _rest_after(log, t_ns, a_max, settle_s):
+def _rest_after(log, t_ns, robot, settle_s):
     """The arm is at rest within settle_s of t_ns and stayed within its acceleration limit."""
     sel = log["t_ns"] > t_ns
     t, dq = log["t_ns"][sel], log["dq_cmd"][sel]
@@ -70,8 +71,9 @@ def _rest_after(log, t_ns, a_max, settle_s):
     first_rest = int(np.argmax(at_rest))
     assert at_rest[first_rest] and np.all(at_rest[first_rest:]), "arm did not come to rest and hold"
     assert (t[first_rest] - t_ns) / 1e9 <= settle_s
-    ddq = np.diff(log["dq_cmd"][sel], axis=0) / (np.diff(t)[:, None] / 1e9)
-    assert np.all(np.abs(ddq) <= a_max * 1.05 + 1e-6)
+    # The deceleration stayed within the limits (10 ms differences of the applied commands).
+    part = {k: (v[sel] if isinstance(v, np.ndarray) and len(v) == len(sel) else v) for k, v in log.items()}
+    assert command_limit_violations(part, robot) == []
 
 
 def test_killing_a_driver_stops_the_other_arm(tmp_path):
@@ -94,7 +96,7 @@ def test_killing_a_driver_stops_the_other_arm(tmp_path):
     out = (tmp_path / "deploy.log").read_text()
     assert rc == 1 and "neck process disappeared" in out, out[-3000:]
     manip = load_sim_log(run / "manip.jsonl")
-    _rest_after(manip, t_kill, load_robot("ur5").a_max_rad_s2, settle_s=1.5)
+    _rest_after(manip, t_kill, load_robot("ur5"), settle_s=1.5)
 
 
 def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
@@ -129,4 +131,4 @@ def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
                 except subprocess.TimeoutExpired:
                     s.kill()
     manip = load_sim_log(run / "manip.jsonl")
-    _rest_after(manip, t_kill, load_robot(rig.manipulator.robot).a_max_rad_s2, settle_s=1.5)
+    _rest_after(manip, t_kill, load_robot(rig.manipulator.robot), settle_s=1.5)
