@@ -83,17 +83,32 @@ async def _asyncio_timer(duration_s: float) -> list[float]:
     return late
 
 
+def receiver(rig_path: str, out_path: str, duration_s: float, arm: str = "manip", offset_ns: float = 2e6) -> None:
+    """A light process that only receives setpoints, like a driver: one-way latency samples."""
+    rig = load_rig(rig_path)
+    lat: list[float] = []
+    with Bus(rig.bus, "tool") as bus:
+        bus.subscribe(bus.keys.setpoint(arm), Setpoint, lambda m: lat.append(now_ns() - m.t_ns))
+        time.sleep(duration_s)
+    # t_ns is the state time, one streamer tick (2 ms) after generation: add it back.
+    np.save(out_path, (np.asarray(lat, float) + offset_ns) / 1e3)
+
+
+def _receive(rig_path: Path, out: Path, duration_s: float, arm: str = "manip", offset_ns: float = 2e6):
+    code = (f"import sys; sys.path.insert(0, {str(REPO_ROOT / 'tools')!r}); import bench_load; "
+            f"bench_load.receiver({str(rig_path)!r}, {str(out)!r}, {duration_s}, {arm!r}, {offset_ns})")
+    return subprocess.Popen([sys.executable, "-c", code], cwd=REPO_ROOT)
+
+
 def bench_streamer_under_load(load_s: float = 20.0) -> None:
     tmp = Path(tempfile.mkdtemp())
     rig_path = _rig_file(tmp)
     rig = load_rig(rig_path)
     procs = [_spawn(["drivers.sim_arm", "--rig", str(rig_path), "--arm", a]) for a in ("manip", "neck")]
     procs.append(_spawn(["agrt.streamer", "--rig", str(rig_path)]))
-    lat_us: list[float] = []
     status: list[StreamerStatus] = []
     try:
         with Bus(rig.bus, "runtime") as bus:
-            bus.subscribe(bus.keys.setpoint("manip"), Setpoint, lambda m: lat_us.append((now_ns() - m.t_ns) / 1e3))
             bus.subscribe(bus.keys.streamer_status, StreamerStatus, status.append)
             deadline = time.time() + 30
             while not status and time.time() < deadline:
@@ -101,15 +116,30 @@ def bench_streamer_under_load(load_s: float = 20.0) -> None:
             if not status:
                 print("  streamer did not start; skipping")
                 return
+            # Baseline: this process puts the same message at 500 Hz to a receiver process.
+            rx = _receive(rig_path, tmp / "raw.npy", 6.0, arm="bench", offset_ns=0.0)
+            time.sleep(1.0)
+            pub = bus.publisher(bus.keys.setpoint("bench"), realtime=True)
+            z = np.zeros(6)
+            for i in range(2000):
+                pub.put(Setpoint("bench", i + 1, now_ns(), now_ns() + 20_000_000, z, z, z, None, 0).encode())
+                time.sleep(0.002)
+            rx.wait(30)
+            raw_lat = np.load(tmp / "raw.npy")
+            rx = _receive(rig_path, tmp / "idle.npy", 8.0)
             time.sleep(20.5)  # a full 10 000-tick window of idle ticks
-            idle, idle_lat = status[-1], list(lat_us)
-            lat_us.clear()
+            idle = status[-1]
+            rx.wait(30)
+            idle_lat = np.load(tmp / "idle.npy")
             stop, counts = threading.Event(), {"iters": 0}
             th = threading.Thread(target=_load_worker, args=(stop, rig, counts), daemon=True)
             th.start()
             time.sleep(6.0)  # policy build + load
+            rx = _receive(rig_path, tmp / "loaded.npy", min(load_s, 10.0))
             base = asyncio.run(_asyncio_timer(load_s))
             loaded = status[-1]
+            rx.wait(30)
+            lat_us = list(np.load(tmp / "loaded.npy"))
             stop.set()
             th.join(30)
         s_i, s_l = idle.lateness_us, loaded.lateness_us
@@ -121,8 +151,10 @@ def bench_streamer_under_load(load_s: float = 20.0) -> None:
               f"iterations in the load window)")
         print(f"  asyncio 500 Hz timer in the loaded process (baseline): {_pct(base)}")
         print(f"  -> loaded streamer p99 / asyncio p99 = {s_l['p99_us'] / max(np.percentile(base, 99), 1e-9):.4f}")
-        print(f"  setpoint one-way latency streamer->runtime, idle: {_pct(idle_lat)}")
-        print(f"  setpoint one-way latency under load:              {_pct(lat_us)}")
+        print(f"  raw zenoh put -> receiver process (baseline), idle:         {_pct(raw_lat)}")
+        print(f"  setpoint one-way latency streamer -> receiver process, idle: {_pct(idle_lat)}"
+              f"  (p99 ratio to baseline {np.percentile(idle_lat, 99) / np.percentile(raw_lat, 99):.2f})")
+        print(f"  setpoint one-way latency, runtime load running:            {_pct(lat_us)}")
     finally:
         for p in procs:
             p.terminate()
