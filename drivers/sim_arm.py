@@ -1,9 +1,9 @@
 """Kinematic arm simulator behind the driver contract (DESIGN §8), runnable as a process.
 
 The simulated arm follows each written command within its own limits: every period it
-moves toward the commanded position (``tracking: exact`` reaches it in one period,
-``first_order`` with time constant ``tau_s``) with velocity and acceleration clipped to the
-robot's limits and positions clipped to the joint range. The gripper width moves toward the
+moves toward the commanded position (``tracking: exact`` reaches it within the velocity
+limit, never past it; ``first_order`` with time constant ``tau_s`` and the acceleration
+limit too), positions clipped to the joint range. The gripper width moves toward the
 command at the configured maximum speed. While disabled the arm stands still.
 
 Every applied command and the state measured in that tick go to a JSONL log
@@ -133,7 +133,8 @@ class SimArmDriver(DriverBase):
         commands respect the limits, so this is exact tracking), else by that much, never past
         it: no overshoot when a tick is late or two setpoints arrive in one tick. The command
         stream's own acceleration is checked from the log (``sim_log.check_limits``).
-        ``first_order``: additionally lags with time constant ``tau_s`` and clips acceleration.
+        ``first_order``: additionally lags with time constant ``tau_s`` and clips acceleration
+        (braking early enough not to overshoot a resting target).
         """
         P = self.period_s
         t = time.monotonic()
@@ -144,7 +145,9 @@ class SimArmDriver(DriverBase):
             q1 = np.clip(self._q + np.clip(q_cmd - self._q, -step, step), self.q_min_rad, self.q_max_rad)
         else:
             tau = max(P, float(self.hw_params["tau_s"]))
-            v = np.clip((q_cmd - self._q) / tau, -self.v_max_rad_s, self.v_max_rad_s)
+            e = q_cmd - self._q  # first-order approach, capped by the braking curve v^2 = 2 a |e|
+            v = np.sign(e) * np.minimum(np.abs(e) / tau, np.sqrt(2.0 * self.a_max_rad_s2 * np.abs(e)))
+            v = np.clip(v, -self.v_max_rad_s, self.v_max_rad_s)
             dv = self.a_max_rad_s2 * elapsed
             v = np.clip(v, self._dq - dv, self._dq + dv)
             q1 = np.clip(self._q + v * elapsed, self.q_min_rad, self.q_max_rad)
@@ -164,9 +167,10 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
     ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
     ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
-    ap.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY,
-                    help=f"SCHED_FIFO priority of the servo thread, 0: off (default {DEFAULT_RT_PRIORITY}; "
-                         "falls back to normal scheduling where not permitted)")
+    ap.add_argument("--rt-priority", type=int,
+                    help="SCHED_FIFO priority of the servo thread, 0: off (default: the robot file's "
+                         f"driver.params.realtime_priority, else {DEFAULT_RT_PRIORITY}; falls back to normal "
+                         "scheduling where not permitted)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
     ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
@@ -180,8 +184,10 @@ def build(args: argparse.Namespace) -> SimArmDriver:
     robot = load_robot(args.robot or rig.arms[args.arm].robot)
     over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
     bus = BusConfig(**{**rig.bus.model_dump(), **over})
+    rt = args.rt_priority if args.rt_priority is not None else robot.driver.params.get(
+        "realtime_priority", DEFAULT_RT_PRIORITY)
     params = {"setpoint_timeout_s": args.setpoint_timeout_s, "state_rate_hz": args.state_rate_hz,
-              "realtime_priority": args.rt_priority}
+              "realtime_priority": rt}
     return SimArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None},
                         log_path=args.log)
 

@@ -1,0 +1,224 @@
+"""Simulated RGB-D camera on the perception arm's flange (DESIGN §1, §8), as a process.
+
+Each frame is exposed at a fixed-rate instant ``t_exp``. The camera pose at that instant is
+``T_world_cam = T_world_pbase @ FK_neck(q_neck(t_exp)) @ T_pflange_head @ T_head_cam``, with
+``q_neck`` interpolated between the neck states around ``t_exp``; the task object follows
+the manipulator's TCP while grasped (:class:`drivers.sim_scene.GraspAttachment`, evaluated
+with the manip state at ``t_exp``). The frame is published ``max(latency_s, 10 ms)`` after
+``t_exp`` (so the state after the exposure has arrived) as ``RgbdFrame`` on
+``keys.camera_rgbd(camera.name)``, stamped with ``t_exposure_ns = t_exp``.
+
+Log (``--log``, JSONL): a header (camera, size, K, rate), then per frame ``seq``,
+``t_exposure_ns``, ``T_world_cam`` and ``T_world_obj`` (ground truth, 4x4 row lists),
+``attached``, ``q_neck``, ``pose_stale`` (no neck state around t_exp: newest used),
+``render_ms``; ``skipped`` counts frames dropped because rendering fell behind.
+
+    python -m drivers.sim_camera --rig configs/rigs/ur5_yam.yaml [--rate-hz 10] [--log runs/x/camera.jsonl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agrt.bus.messages import ArmState, RgbdFrame
+from agrt.bus.session import Bus
+from agrt.clock import now_ns
+from agrt.config import load_rig, load_robot
+from agrt.config.rig import BusConfig, RigConfig
+from agrt.config.robot import RobotConfig
+from agrt.errors import AgrtError, PerceptionError
+from agrt.perception.state_history import JointStateHistory
+from agrt.robot.kinematics import ArmKinematics
+from drivers.sim_log import JsonlWriter
+from drivers.sim_scene import GraspAttachment, SimScene
+
+log = logging.getLogger("drivers.sim_camera")
+SETTLE_S = 0.01  # wait after the exposure so the neck state after it has arrived
+
+
+@dataclass(frozen=True)
+class SimFrame:
+    t_exposure_ns: int
+    rgb: np.ndarray  # (h, w, 3) uint8
+    depth_m: np.ndarray  # (h, w) float32, 0 = none
+    T_world_cam: np.ndarray  # (4, 4) ground truth
+    T_world_obj: np.ndarray  # (4, 4) ground truth
+    attached: bool
+    q_neck_rad: np.ndarray  # (n,)
+    pose_stale: bool
+    render_ms: float
+
+
+class SimCameraModel:
+    """Everything but the bus: arm states in, frames with ground truth out. Feed states from
+    any thread (``on_neck_state``/``on_manip_state``); call ``frame_at`` from one thread."""
+
+    def __init__(self, rig: RigConfig, neck: RobotConfig, manip: RobotConfig):
+        self.rig, self.cam = rig, rig.camera
+        self.K = self.cam.K()
+        self.scene = SimScene.from_rig(rig)
+        self.neck_kin = ArmKinematics(neck, rig.perception.T_world_base.T())
+        self.manip_kin = ArmKinematics(manip, rig.manipulator.T_world_base.T())
+        self.T_pflange_cam = rig.perception.T_pflange_head.T() @ rig.perception.T_head_cam.T()
+        self.neck = JointStateHistory(max_extrapolation_s=0.05)
+        self.manip = JointStateHistory(max_extrapolation_s=0.05)  # q with the gripper width appended
+        t = rig.task
+        self.grasp = GraspAttachment(t.T_world_obj_start.T(), t.T_obj_ee.T(), float(min(t.object_size_m[:2])))
+
+    def on_neck_state(self, st: ArmState) -> None:
+        self.neck.append(st.t_ns, st.q_rad)
+
+    def on_manip_state(self, st: ArmState) -> None:
+        self.manip.append(st.t_ns, np.append(st.q_rad, np.nan if st.gripper_m is None else st.gripper_m))
+
+    @staticmethod
+    def _at(hist: JointStateHistory, t_ns: int) -> tuple[np.ndarray, bool] | None:
+        """(q at t_ns, stale); the newest sample (stale=True) when t_ns is not bracketed."""
+        try:
+            return hist.at(t_ns), False
+        except PerceptionError:
+            latest = hist.latest()
+            return None if latest is None else (latest[1], True)
+
+    def T_world_cam_at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """(T_world_cam (4, 4), q_neck, stale) at ``t_ns``; None before any neck state."""
+        got = self._at(self.neck, t_ns)
+        if got is None:
+            return None
+        q, stale = got
+        return self.neck_kin.fk(q) @ self.T_pflange_cam, q, stale
+
+    def T_world_obj_at(self, t_ns: int) -> np.ndarray:
+        got = self._at(self.manip, t_ns)
+        if got is not None:
+            q_g = got[0]
+            grip = None if np.isnan(q_g[-1]) else float(q_g[-1])
+            self.grasp.update(self.manip_kin.fk_ee(q_g[:-1]), grip)
+        return self.grasp.T_world_obj
+
+    def frame_at(self, t_ns: int) -> SimFrame | None:
+        pose = self.T_world_cam_at(t_ns)
+        if pose is None:
+            return None
+        T_world_cam, q_neck, stale = pose
+        T_world_obj = self.T_world_obj_at(t_ns)
+        self.scene.set_object_pose(T_world_obj)
+        t0 = time.perf_counter()
+        c = self.cam
+        rgb, depth = self.scene.render(T_world_cam, self.K, c.width_px, c.height_px, c.depth_min_m, c.depth_max_m)
+        ms = (time.perf_counter() - t0) * 1e3
+        return SimFrame(t_ns, rgb, depth, T_world_cam, T_world_obj.copy(), self.grasp.attached, q_neck, stale, ms)
+
+
+def _rows(T: np.ndarray) -> list[list[float]]:
+    return [[float(x) for x in r] for r in T]
+
+
+class SimCamera:
+    """The process: subscribes to both arms' states, renders on a fixed schedule, publishes."""
+
+    def __init__(self, model: SimCameraModel, bus_cfg: BusConfig, rate_hz: float, log_path: Path | None = None):
+        self.model, self.bus_cfg = model, bus_cfg
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.log_path = log_path
+        self.seq = 0
+        self.skipped = 0
+
+    def run(self, stop: threading.Event, exit_when_parent_dies: bool = False) -> None:
+        m, cam = self.model, self.model.cam
+        writer = JsonlWriter(self.log_path) if self.log_path else None
+        bus = Bus(self.bus_cfg, "camera")
+        try:
+            bus.subscribe(bus.keys.state("neck"), ArmState, m.on_neck_state)
+            bus.subscribe(bus.keys.state("manip"), ArmState, m.on_manip_state)
+            pub = bus.publisher(bus.keys.camera_rgbd(cam.name), block=True)
+            if writer:
+                writer.write({"type": "header", "camera": cam.name, "width_px": cam.width_px,
+                              "height_px": cam.height_px, "K": _rows(m.K), "rate_hz": 1e9 / self.period_ns,
+                              "rig": m.rig.name})
+            parent = os.getppid()
+            t_exp = (now_ns() // self.period_ns + 1) * self.period_ns
+            delay_ns = int(max(cam.latency_s, SETTLE_S) * 1e9)
+            while not stop.is_set():
+                if exit_when_parent_dies and os.getppid() != parent:
+                    log.warning("parent process %d died; stopping", parent)
+                    return
+                if stop.wait(max(0.0, (t_exp + delay_ns - now_ns()) / 1e9)):
+                    return
+                behind = (now_ns() - delay_ns - t_exp) // self.period_ns
+                if behind > 0:  # rendering fell behind: drop frames, never publish them late
+                    self.skipped += behind
+                    t_exp += behind * self.period_ns
+                self._frame(t_exp, pub, writer)
+                t_exp += self.period_ns
+        finally:
+            bus.close()
+            if writer:
+                writer.write({"type": "summary", "frames": self.seq, "skipped": self.skipped})
+                writer.close()
+
+    def _frame(self, t_exp: int, pub, writer: JsonlWriter | None) -> None:
+        fr = self.model.frame_at(t_exp)
+        if fr is None:
+            log.info("no neck state yet; frame at %d not rendered", t_exp)
+            return
+        self.seq += 1
+        cam = self.model.cam
+        pub.put(RgbdFrame(cam.name, self.seq, t_exp, self.model.K, fr.rgb, fr.depth_m).encode())
+        if writer:
+            writer.write({"type": "frame", "seq": self.seq, "t_exposure_ns": t_exp,
+                          "T_world_cam": _rows(fr.T_world_cam), "T_world_obj": _rows(fr.T_world_obj),
+                          "attached": fr.attached,
+                          "q_neck": [float(x) for x in fr.q_neck_rad], "pose_stale": fr.pose_stale,
+                          "render_ms": round(fr.render_ms, 2), "skipped": self.skipped})
+            writer.flush()
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m drivers.sim_camera", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
+    ap.add_argument("--rate-hz", type=float, help="frame rate (default: rig camera.rate_hz)")
+    ap.add_argument("--log", type=Path, help="JSONL log with ground-truth poses per frame")
+    ap.add_argument("--exit-when-parent-dies", action="store_true")
+    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
+    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        rig = load_rig(args.rig)
+        model = SimCameraModel(rig, load_robot(rig.perception.robot), load_robot(rig.manipulator.robot))
+        over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
+        bus = BusConfig(**{**rig.bus.model_dump(), **over})
+        camera = SimCamera(model, bus, args.rate_hz or rig.camera.rate_hz, args.log)
+    except AgrtError as e:
+        print(f"sim_camera: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, lambda *_: stop.set())
+    try:
+        camera.run(stop, args.exit_when_parent_dies)
+    except AgrtError as e:
+        print(f"sim_camera: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Driver pieces without a bus: registry, params, stop ramp, simulated arm physics, log checks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agrt.config import load_robot
+from agrt.config.rig import BusConfig
+from agrt.errors import DriverError
+from drivers.base import DriverParams, StopRamp
+from drivers.registry import get_driver_class, register
+from drivers.sim_arm import SimArmDriver
+from drivers.sim_log import check_limits, load_sim_log
+
+UR5 = load_robot("ur5")
+BUS = BusConfig(rig_id="unit", base_port=20000)
+
+
+def test_registry_finds_sim_and_lists_known_kinds():
+    assert get_driver_class("sim") is SimArmDriver
+    with pytest.raises(DriverError, match=r"unknown driver kind 'nope'; known kinds: \[.*'sim'"):
+        get_driver_class("nope")
+    with pytest.raises(DriverError, match="already registered"):
+        register("sim")(type("Other", (), {}))
+
+
+def test_params_are_validated_with_where_and_allowed():
+    with pytest.raises(DriverError, match=r"unknown driver param\(s\) \['bogus'\]; allowed: .*setpoint_timeout_s"):
+        SimArmDriver(UR5, "manip", BUS, {"bogus": 1})
+    with pytest.raises(DriverError, match=r"'setpoint_timeout_s' = 50 outside \[0.005, 10.0\]"):
+        SimArmDriver(UR5, "manip", BUS, {"setpoint_timeout_s": 50})
+    with pytest.raises(DriverError, match="'tracking' = 'magic'; allowed"):
+        SimArmDriver(UR5, "manip", BUS, {"tracking": "magic"})
+    p, rest = DriverParams.split({"setpoint_timeout_s": 0.2, "host": "x"}, "here")
+    assert p.setpoint_timeout_s == 0.2 and rest == {"host": "x"}
+
+
+def test_stop_ramp_is_jerk_limited_and_synchronised():
+    P = 0.002
+    ramp = StopRamp(2, P, [2, 2], [4, 4], [40, 40])
+    ramp.start(np.zeros(2), np.array([0.8, -0.4]), np.zeros(2))
+    out = []
+    while ramp.active:
+        out.append(ramp.step())
+    dq = np.array([o[1] for o in out])
+    ddq = np.array([o[2] for o in out])
+    assert out[-1][3] and np.all(dq[-1] == 0)
+    assert np.all(np.abs(ddq) <= 4 + 1e-9) and np.all(np.abs(np.diff(ddq, axis=0)) / P <= 40 * (1 + 1e-6))
+    assert np.all(np.diff(np.abs(dq), axis=0) <= 1e-12)
+    np.testing.assert_allclose(dq[:, 1] / dq[0, 1], dq[:, 0] / dq[0, 0], atol=1e-6)  # straight-line stop
+
+
+@pytest.mark.parametrize("tracking", ["exact", "first_order"])
+def test_sim_arm_moves_toward_the_command_within_its_limits(tracking):
+    d = SimArmDriver(UR5, "manip", BUS, {"tracking": tracking})
+    d.hw_connect()
+    target = d.hw_read()[0].copy()
+    target[0] += 0.3  # far beyond one period's reach: the velocity limit binds
+    qs, vs = [], []
+    for _ in range(800):
+        d.hw_write(target, np.zeros(6), np.zeros(6), 0.02)
+        q, dq, _, grip = d.hw_read()
+        qs.append(q[0])
+        vs.append(dq[0])
+    qs, vs = np.array(qs), np.array(vs)
+    assert np.abs(vs).max() <= UR5.v_max_rad_s[0] + 1e-9 and grip == pytest.approx(0.02)
+    if tracking == "exact":
+        assert np.all(qs <= target[0] + 1e-12) and qs[-1] == pytest.approx(target[0])  # never overshoots
+    else:
+        assert np.abs(np.diff(vs)).max() <= UR5.a_max_rad_s2[0] * 3 * d.period_s + 1e-9
+        assert abs(qs[-1] - target[0]) < 0.02
+
+
+def _write_log(path, q_cmd, period_s=0.002):
+    rows = [{"type": "header", "arm": "manip", "robot": "ur5", "driver_kind": "sim",
+             "joint_names": UR5.joint_names, "period_s": period_s, "t0_ns": 0}]
+    for i, q in enumerate(q_cmd):
+        rows.append({"type": "cmd", "t_ns": int(i * period_s * 1e9), "tick": i, "seq": i, "plan_id": -1,
+                     "src": "setpoint", "t_sp_ns": 0, "q_cmd": list(q), "dq_cmd": [0.0] * 6, "ddq_cmd": [0.0] * 6,
+                     "gripper_cmd": None, "t_meas_ns": 0, "q_meas": list(q), "dq_meas": [0.0] * 6,
+                     "gripper_meas": None, "mode": "tracking", "clamped": False})
+    path.write_text("\n".join(json.dumps(r) for r in rows) + '\n{"type": "cmd", "t_ns')  # torn last line
+
+
+def test_check_limits_reports_velocity_and_acceleration(tmp_path):
+    t = np.arange(200) * 0.002
+    q = np.tile(UR5.q_home_rad, (200, 1))
+    q[:, 0] += 0.5 * np.maximum(t - 0.1, 0) ** 2 * 2.0  # a = 2 rad/s^2 from 0.1 s: fine
+    _write_log(tmp_path / "ok.jsonl", q)
+    log = load_sim_log(tmp_path / "ok.jsonl")
+    assert len(log["t_ns"]) == 200 and check_limits(log, UR5) == []
+    q[100:, 1] += 0.01  # a step: 5 rad/s for one period, huge acceleration
+    _write_log(tmp_path / "bad.jsonl", q)
+    v = check_limits(load_sim_log(tmp_path / "bad.jsonl"), UR5)
+    assert any(x.startswith("velocity of joint 'shoulder_lift_joint'") for x in v)
+    assert any(x.startswith("acceleration of joint 'shoulder_lift_joint'") for x in v)
