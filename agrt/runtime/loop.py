@@ -192,6 +192,8 @@ class Runtime:
         self._enter(State.ARM)
         for role in (MANIP, NECK):
             await asyncio.to_thread(driver_control, self.bus, role, "enable", "episode start")
+        await asyncio.sleep(2 * self.rig.drivers.state_timeout_s)  # states from the enabled drivers
+        self.peers.mark_armed()
         self._check_peers()
 
     async def _preflight(self) -> PlanResult:

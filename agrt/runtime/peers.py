@@ -35,6 +35,7 @@ class PeerWatch:
         self._lock = threading.Lock()
         self.fatal: str | None = None
         self.last_motion_ns = 0  # last streamer status with any commanded joint moving
+        self._trips0: dict[str, int] | None = None  # driver watchdog trips when armed
         for r in roles:
             bus.subscribe(bus.keys.state(r), ArmState, self._on_state)
             bus.watch_alive(bus.keys.alive(r), self._on_alive)
@@ -78,8 +79,14 @@ class PeerWatch:
         raise DriverError(f"no state from {missing} within {timeout_s:.1f} s; are the drivers/streamer running "
                           f"on bus rig '{self.bus.cfg.rig_id}' port {self.bus.cfg.base_port}?")
 
+    def mark_armed(self) -> None:
+        """From now on a driver watchdog trip (a setpoint stream that went silent or invalid
+        while tracking) is a reason to stop: the arm holds, the episode must not wait."""
+        self._trips0 = {r: self.states[r].watchdog_trips for r in self.roles}
+
     def check(self) -> str | None:
-        """Reason to stop, or None: lost process, stale state, driver fault or e-stop."""
+        """Reason to stop, or None: lost process, stale state, driver fault, e-stop, or a
+        driver watchdog trip after arming."""
         if self.fatal:
             return self.fatal
         t = now_ns()
@@ -91,6 +98,9 @@ class PeerWatch:
                 return f"{r}: state is {(t - st.t_ns) / 1e6:.0f} ms old (limit {self.state_timeout_ns / 1e6:.0f} ms)"
             if st.mode in ("fault", "estop"):
                 return f"{r}: driver in {st.mode}: {'; '.join(st.faults) or 'no detail'}"
+            if self._trips0 is not None and st.watchdog_trips > self._trips0[r]:
+                return f"{r}: driver watchdog tripped (setpoints stopped or were refused): " \
+                       f"{'; '.join(st.faults) or 'no detail'}"
         if self.streamer is not None and self.streamer.mode == "fault":
             return f"streamer fault: {'; '.join(self.streamer.faults)}"
         return None
