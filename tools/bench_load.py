@@ -83,20 +83,23 @@ async def _asyncio_timer(duration_s: float) -> list[float]:
     return late
 
 
-def receiver(rig_path: str, out_path: str, duration_s: float, arm: str = "manip", offset_ns: float = 2e6) -> None:
-    """A light process that only receives setpoints, like a driver: one-way latency samples."""
+def receiver(rig_path: str, out_path: str, duration_s: float, arm: str = "manip") -> None:
+    """A light process that only receives setpoints, like a driver: one-way latency samples.
+
+    The generation time is ``deadline_ns - setpoint_deadline_s`` (the streamer sets the
+    deadline from the tick's clock reading; ``t_ns`` is the state time one tick ahead)."""
     rig = load_rig(rig_path)
+    d_ns = int(rig.streamer.setpoint_deadline_s * 1e9)
     lat: list[float] = []
     with Bus(rig.bus, "tool") as bus:
-        bus.subscribe(bus.keys.setpoint(arm), Setpoint, lambda m: lat.append(now_ns() - m.t_ns))
+        bus.subscribe(bus.keys.setpoint(arm), Setpoint, lambda m: lat.append(now_ns() - (m.deadline_ns - d_ns)))
         time.sleep(duration_s)
-    # t_ns is the state time, one streamer tick (2 ms) after generation: add it back.
-    np.save(out_path, (np.asarray(lat, float) + offset_ns) / 1e3)
+    np.save(out_path, np.asarray(lat, float) / 1e3)
 
 
-def _receive(rig_path: Path, out: Path, duration_s: float, arm: str = "manip", offset_ns: float = 2e6):
+def _receive(rig_path: Path, out: Path, duration_s: float, arm: str = "manip"):
     code = (f"import sys; sys.path.insert(0, {str(REPO_ROOT / 'tools')!r}); import bench_load; "
-            f"bench_load.receiver({str(rig_path)!r}, {str(out)!r}, {duration_s}, {arm!r}, {offset_ns})")
+            f"bench_load.receiver({str(rig_path)!r}, {str(out)!r}, {duration_s}, {arm!r})")
     return subprocess.Popen([sys.executable, "-c", code], cwd=REPO_ROOT)
 
 
@@ -117,12 +120,14 @@ def bench_streamer_under_load(load_s: float = 20.0) -> None:
                 print("  streamer did not start; skipping")
                 return
             # Baseline: this process puts the same message at 500 Hz to a receiver process.
-            rx = _receive(rig_path, tmp / "raw.npy", 6.0, arm="bench", offset_ns=0.0)
+            rx = _receive(rig_path, tmp / "raw.npy", 6.0, arm="bench")
             time.sleep(1.0)
             pub = bus.publisher(bus.keys.setpoint("bench"), realtime=True)
             z = np.zeros(6)
             for i in range(2000):
-                pub.put(Setpoint("bench", i + 1, now_ns(), now_ns() + 20_000_000, z, z, z, None, 0).encode())
+                t = now_ns()
+                pub.put(Setpoint("bench", i + 1, t, t + int(rig.streamer.setpoint_deadline_s * 1e9), z, z, z, None,
+                                 0).encode())
                 time.sleep(0.002)
             rx.wait(30)
             raw_lat = np.load(tmp / "raw.npy")

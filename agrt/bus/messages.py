@@ -182,6 +182,29 @@ class RgbdFrame(Message):
 
 
 @dataclass
+class StereoFrameMsg(Message):
+    """A rectified stereo pair (see agrt.perception.stereo.StereoFrame)."""
+
+    TYPE = "stereo_frame"
+    SPEC = {
+        "camera": Str(max_len=64),
+        "seq": I64,
+        "t_exposure_ns": I64,
+        "K": Arr("f", (3, 3)),
+        "baseline_m": Float(lo=1e-4, hi=2.0),
+        "left": Arr("u", ("h", "w", 3)),
+        "right": Arr("u", ("h", "w", 3)),
+    }
+    camera: str
+    seq: int
+    t_exposure_ns: int
+    K: np.ndarray
+    baseline_m: float
+    left: np.ndarray
+    right: np.ndarray
+
+
+@dataclass
 class StreamerCommand(Message):
     """Runtime -> streamer: ``stop`` (decelerate and hold), ``resume``, ``shutdown``."""
 
