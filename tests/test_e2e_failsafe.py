@@ -132,3 +132,25 @@ def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
                     s.kill()
     manip = load_sim_log(run / "manip.jsonl")
     _rest_after(manip, t_kill, load_robot(rig.manipulator.robot), settle_s=1.5)
+
+
+def test_ctrl_c_stops_motion_and_exits_130(tmp_path):
+    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "ctrl_c")
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(tmp_path / "deploy.log", "wb") as f:
+        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
+                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
+        try:
+            _wait_for(p, tmp_path / "deploy.log", "state -> pre_grasp")
+            time.sleep(1.0)
+            t_int = time.time_ns()
+            p.send_signal(signal.SIGINT)
+            rc = p.wait(60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    out = (tmp_path / "deploy.log").read_text()
+    assert rc == 130 and "episode interrupted" in out, out[-3000:]
+    manip = load_sim_log(run / "manip.jsonl")
+    _rest_after(manip, t_int, load_robot("ur5"), settle_s=1.5)
