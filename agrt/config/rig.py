@@ -44,7 +44,8 @@ class PerceptionArm(ArmPlacement):
 
 class CameraConfig(StrictModel):
     name: str = Field(default="head", pattern=r"^[A-Za-z0-9_\-]+$")
-    kind: str = "sim_rgbd"
+    kind: str = Field(default="stereo", pattern="^(stereo|sim_rgbd)$")  # sim_rgbd: simulator shortcut
+    baseline_m: float = Field(default=0.063, gt=0.0, le=1.0)  # ZED Mini
     width_px: int = Field(default=672, ge=16, le=4096)
     height_px: int = Field(default=376, ge=16, le=4096)
     fx_px: float = Field(default=360.0, gt=0)
@@ -59,6 +60,30 @@ class CameraConfig(StrictModel):
 
     def K(self) -> np.ndarray:
         return np.array([[self.fx_px, 0, self.cx_px], [0, self.fy_px, self.cy_px], [0, 0, 1.0]])
+
+
+class DepthConfig(StrictModel):
+    """Stereo depth estimator (agrt.perception.depth): ``sgbm`` (default), ``bm`` or ``torch``."""
+
+    kind: str = "sgbm"
+    params: dict = Field(default_factory=dict)  # passed to the estimator, validated there
+
+
+class GateConfig(StrictModel):
+    """Perception quality gates: below them the step is skipped (no motion) and counted."""
+
+    min_valid_ratio: float = Field(default=0.2, ge=0.0, le=1.0)  # depth pixels with a value
+    max_head_speed_m_s: float = Field(default=0.5, gt=0.0, le=5.0)  # camera speed at exposure
+    max_head_rate_rad_s: float = Field(default=1.5, gt=0.0, le=20.0)
+
+
+class CalibrationSettings(StrictModel):
+    """First-frame sphere calibration and its re-check during the run."""
+
+    enabled: bool = True  # False: use perception.T_world_base as given (measured elsewhere)
+    recheck_every_n_frames: int = Field(default=5, ge=1, le=10000)
+    drift_alarm_m: float = Field(default=0.005, gt=0.0, le=0.1)
+    drift_alarm_rad: float = Field(default=0.0175, gt=0.0, le=0.5)
 
 
 class SphereConfig(StrictModel):
@@ -154,6 +179,9 @@ class RigConfig(StrictModel):
     manipulator: ArmPlacement
     perception: PerceptionArm
     camera: CameraConfig = Field(default_factory=CameraConfig)
+    depth: DepthConfig = Field(default_factory=DepthConfig)
+    gates: GateConfig = Field(default_factory=GateConfig)
+    calibration: CalibrationSettings = Field(default_factory=CalibrationSettings)
     spheres: SphereConfig = Field(default_factory=SphereConfig)
     table: BoxObstacle
     obstacles: list[BoxObstacle] = Field(default_factory=list)

@@ -45,7 +45,7 @@ class WorldCloudBuilder:
                  z_min_m: float = 0.1, z_max_m: float = 3.0):
         self.fk_neck = fk_neck
         self.T_pflange_head = T_pflange_head
-        self.T_pflange_cam = T_pflange_head @ T_head_cam
+        self.T_pflange_cam = T_pflange_head @ T_head_cam  # (4, 4)
         self.spec = spec
         self.z_min_m, self.z_max_m = z_min_m, z_max_m
         self._grid: PixelGrid | None = None

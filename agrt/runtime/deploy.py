@@ -13,6 +13,7 @@ from agrt.bus.session import Bus
 from agrt.config import load_rig
 from agrt.config.load import REPO_ROOT
 from agrt.errors import AgrtError, ConfigError
+from agrt.perception.frames import RgbdBusInput, StereoDepthInput
 from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder
 from agrt.planning.planner import NECK, MotionPlanner
 from agrt.policy.loader import load_policy
@@ -41,10 +42,30 @@ def prepare(robot: str, policy_path: str, rig_path: str | None, device: str = "a
     return rig, kin, policy
 
 
+def make_frame_input(rig, bus):
+    """The camera input for ``camera.kind``: stereo (any source on the bus) + depth, or the
+    simulator's RGB-D shortcut."""
+    if rig.camera.kind == "sim_rgbd":
+        return RgbdBusInput(bus, rig.camera.name)
+    from agrt.perception.bus_source import BusStereoSource
+    from agrt.perception.depth import make_depth_estimator
+
+    return StereoDepthInput(BusStereoSource(bus, rig.camera.name), make_depth_estimator(rig.depth.kind,
+                                                                                        **rig.depth.params))
+
+
+def make_calibrator(rig, kin):
+    if not rig.calibration.enabled or rig.camera.kind != "stereo":
+        return None
+    from agrt.runtime.calibrator import RuntimeCalibrator
+
+    return RuntimeCalibrator(rig, kin[NECK])
+
+
 def _builder(rig, kin, meta) -> WorldCloudBuilder:
     o = meta.observation
     spec = CloudSpec(np.asarray(o.crop_min_m, np.float32), np.asarray(o.crop_max_m, np.float32),
-                     o.voxel_size_m, o.max_points, o.min_points)
+                     o.voxel_size_m, o.max_points, o.min_points, rig.gates.min_valid_ratio)
     return WorldCloudBuilder(kin[NECK].fk, rig.perception.T_pflange_head.T(), rig.perception.T_head_cam.T(), spec,
                              rig.camera.depth_min_m, rig.camera.depth_max_m)
 
@@ -88,7 +109,9 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
         threshold = rig.task.termination_threshold or policy.metadata.termination_threshold
         with Bus(rig.bus, "runtime") as bus:
             peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s)
-            rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold, say)
+            frames = make_frame_input(rig, bus)
+            rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold,
+                         frames, say, make_calibrator(rig, kin))
             try:
                 asyncio.run(_run_episode(rt))
                 report.outcome, report.reason, code = "terminated", "termination flag", 0

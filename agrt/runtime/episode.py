@@ -58,6 +58,7 @@ class EpisodeReport:
     skipped: Counter = field(default_factory=Counter)
     termination_p: list[float] = field(default_factory=list)
     latency: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)
     streamer: dict = field(default_factory=dict)
     chunks: list[ChunkRecord] = field(default_factory=list)
 

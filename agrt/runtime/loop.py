@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from agrt.bus.aio import AsyncSubscription
-from agrt.bus.messages import JointPlanMsg, RgbdFrame, RuntimeStatus, StreamerCommand
+from agrt.bus.messages import JointPlanMsg, RuntimeStatus, StreamerCommand
 from agrt.clock import now_ns
 from agrt.errors import AgrtError, PerceptionError, PlanningError, PolicyError, SafetyStop
-from agrt.geometry import T_to_pose9
+from agrt.geometry import T_to_pose9, rotation_angle
+from agrt.perception.world_cloud import QualityGateError
 from agrt.planning.planner import MANIP, NECK, PlanResult
 from agrt.policy.interface import validate_output
 from agrt.runtime.episode import ChunkRecord, EpisodeReport, State
@@ -26,12 +26,15 @@ from agrt.runtime.pregrasp import pregrasp_targets
 log = logging.getLogger("agrt.runtime")
 PREFLIGHT_START_GAP_S = 10.0
 ANCHOR_EPS_NS = 5_000_000  # re-anchored step 0 lands this far past the step margin
+HEAD_SPEED_WINDOW_NS = 10_000_000  # camera speed over the 10 ms before exposure
 
 
 class Runtime:
     def __init__(self, rig, policy, planner, builder, bus, peers, report: EpisodeReport,
-                 termination_threshold: float, say=print):
+                 termination_threshold: float, frames, say=print, calibrator=None):
         self.rig, self.policy, self.planner, self.builder = rig, policy, planner, builder
+        self.frames = frames  # a FrameInput: colour + depth at an exposure time
+        self.calibrator = calibrator  # first-frame world calibration + drift re-check, or None
         self.bus, self.peers, self.report, self.say = bus, peers, report, say
         self.meta = policy.metadata
         self.threshold = termination_threshold
@@ -44,7 +47,7 @@ class Runtime:
         self._pub_cmd = bus.publisher(bus.keys.streamer_command, block=True)
         self._pub_status = bus.publisher(bus.keys.runtime_status)
         self._token = bus.alive_token(bus.keys.runtime_alive)
-        self.frames: AsyncSubscription | None = None
+        self._n_frames = 0
 
     # -- small helpers ----------------------------------------------------------------------
     def _enter(self, st: State) -> None:
@@ -112,25 +115,45 @@ class Runtime:
         max_age_ns = int(self.rig.camera.max_frame_age_s * 1e9)
         while True:
             self._check_peers()
-            try:
-                frame: RgbdFrame = await self.frames.get(timeout_s=self.rig.camera.max_frame_age_s)
-            except asyncio.TimeoutError:
-                raise PerceptionError(f"no camera frame for {self.rig.camera.max_frame_age_s:.2f} s "
-                                      "(camera disconnected or stalled)") from None
-            newer = self.frames.get_nowait()
-            frame = newer or frame
+            frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s)
             age = now_ns() - frame.t_exposure_ns
             if frame.seq > self._last_frame_seq and age <= max_age_ns:
                 break
             self.report.skipped["stale_frame"] += 1
         self._last_frame_seq = frame.seq
+        self._n_frames += 1
         self.lat.add("frame_age", age / 1e6)
+        for k in ("depth_ms",):
+            if k in frame.stats:
+                self.lat.add("depth", frame.stats[k])
         t_exp = frame.t_exposure_ns - int(self.rig.camera.latency_s * 1e9)
         q_neck = self.peers.history[NECK].at(t_exp)
+        self._gate_head_speed(t_exp)
+        if self.calibrator is not None and frame.stereo is not None:
+            await asyncio.to_thread(self.calibrator.recheck, frame, q_neck, self._n_frames)
         t0 = time.perf_counter()
         obs = await asyncio.to_thread(self.builder.build, t_exp, frame.rgb, frame.depth_m, frame.K, q_neck)
-        self.lat.add("perception", (time.perf_counter() - t0) * 1e3)
+        self.lat.add("cloud", (time.perf_counter() - t0) * 1e3)
+        self.lat.add("perception", frame.stats.get("depth_ms", 0.0) + (time.perf_counter() - t0) * 1e3)
         return obs
+
+    def _gate_head_speed(self, t_exp: int) -> None:
+        """Skip frames exposed while the camera moved fast (motion blur, pose uncertainty):
+        camera speed from the neck's FK 10 ms before and at the exposure."""
+        h = self.peers.history[NECK]
+        try:
+            qa, qb = h.at(t_exp - HEAD_SPEED_WINDOW_NS), h.at(t_exp)
+        except PerceptionError:
+            return  # history too short around the exposure: the pose lookup itself decides
+        Ta = self.builder.fk_neck(qa) @ self.builder.T_pflange_cam
+        Tb = self.builder.fk_neck(qb) @ self.builder.T_pflange_cam
+        dt_s = HEAD_SPEED_WINDOW_NS / 1e9
+        v = float(np.linalg.norm(Tb[:3, 3] - Ta[:3, 3])) / dt_s
+        w = rotation_angle(Ta[:3, :3].T @ Tb[:3, :3]) / dt_s
+        g = self.rig.gates
+        if v > g.max_head_speed_m_s or w > g.max_head_rate_rad_s:
+            raise QualityGateError(f"camera moved at {v:.2f} m/s, {w:.2f} rad/s during exposure (gates "
+                                   f"{g.max_head_speed_m_s} m/s, {g.max_head_rate_rad_s} rad/s)")
 
     async def infer(self, obs):
         t0 = time.perf_counter()
@@ -153,8 +176,6 @@ class Runtime:
     # -- episode ------------------------------------------------------------------------
     async def run(self) -> EpisodeReport:
         hb = asyncio.create_task(self._heartbeat())
-        self.frames = AsyncSubscription(self.bus, self.bus.keys.camera_rgbd(self.rig.camera.name), RgbdFrame,
-                                        maxsize=2)
         t_start = time.monotonic()
         try:
             await self._connect_and_arm()
@@ -185,16 +206,29 @@ class Runtime:
             if info.joint_names != want:
                 raise AgrtError(f"driver '{role}' reports joints {info.joint_names}, config expects {want}")
         try:  # the camera is a peer like the drivers: wait for it while connecting
-            await self.frames.get(timeout_s=self.rig.drivers.connect_timeout_s)
-        except asyncio.TimeoutError:
-            raise PerceptionError(f"no frame from camera '{self.rig.camera.name}' within "
-                                  f"{self.rig.drivers.connect_timeout_s:.0f} s of connecting") from None
+            first = await asyncio.to_thread(self.frames.read, self.rig.drivers.connect_timeout_s)
+        except PerceptionError as e:
+            raise PerceptionError(f"camera '{self.rig.camera.name}' not ready within "
+                                  f"{self.rig.drivers.connect_timeout_s:.0f} s of connecting: {e}") from None
+        if self.calibrator is not None:
+            await self._calibrate(first)
         self._enter(State.ARM)
         for role in (MANIP, NECK):
             await asyncio.to_thread(driver_control, self.bus, role, "enable", "episode start")
         await asyncio.sleep(2 * self.rig.drivers.state_timeout_s)  # states from the enabled drivers
         self.peers.mark_armed()
         self._check_peers()
+
+    async def _calibrate(self, first) -> None:
+        """World calibration on the first frame (DESIGN §1); an error here stops before motion."""
+        if first.stereo is None:
+            raise PerceptionError("calibration needs a stereo frame; this camera input gives none "
+                                  "(set calibration.enabled: false with camera.kind sim_rgbd)")
+        t_exp = first.t_exposure_ns - int(self.rig.camera.latency_s * 1e9)
+        q_neck = self.peers.history[NECK].at(t_exp)
+        res = await asyncio.to_thread(self.calibrator.calibrate, first, q_neck)
+        self.report.calibration = res
+        self.say(f"[agrt] calibrated T_world_pbase: {res['summary']}")
 
     async def _preflight(self) -> PlanResult:
         """Go/no-go before anything moves: the first real observation through the policy and

@@ -1,0 +1,90 @@
+"""Frame inputs of the runtime: one interface, colour + depth at an exposure time.
+
+``StereoDepthInput`` is the real path (any StereoSource -> a DepthEstimator); ``RgbdBusInput``
+is the simulator's RGB-D shortcut (``camera.kind: sim_rgbd``), kept for fast experiments.
+"""
+
+from __future__ import annotations
+
+import abc
+import queue
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agrt.bus.messages import RgbdFrame
+from agrt.errors import PerceptionError
+from agrt.perception.stereo import StereoFrame, StereoSource
+
+
+@dataclass
+class FrameData:
+    camera: str
+    seq: int
+    t_exposure_ns: int
+    rgb: np.ndarray  # (H, W, 3) uint8, left rectified image for stereo
+    depth_m: np.ndarray  # (H, W) float32 along the optical axis, 0 = none
+    K: np.ndarray  # (3, 3)
+    stereo: StereoFrame | None = None  # the pair it came from (calibration needs it)
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+class FrameInput(abc.ABC):
+    @abc.abstractmethod
+    def read(self, timeout_s: float) -> FrameData:
+        """Newest frame with depth; PerceptionError with the reason on timeout or bad data."""
+
+    def close(self) -> None:  # noqa: B027 - optional
+        pass
+
+
+class RgbdBusInput(FrameInput):
+    """RgbdFrame messages from the bus (bounded queue, newest wins)."""
+
+    def __init__(self, bus, camera: str):
+        self.camera = camera
+        self._q: queue.Queue = queue.Queue(maxsize=2)
+        bus.subscribe(bus.keys.camera_rgbd(camera), RgbdFrame, self._on)
+
+    def _on(self, f: RgbdFrame) -> None:
+        try:
+            self._q.put_nowait(f)
+        except queue.Full:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                pass
+            self._q.put_nowait(f)
+
+    def read(self, timeout_s: float) -> FrameData:
+        try:
+            f = self._q.get(timeout=timeout_s)
+        except queue.Empty:
+            raise PerceptionError(f"no frame from camera '{self.camera}' for {timeout_s:.2f} s "
+                                  "(camera disconnected or stalled)") from None
+        while not self._q.empty():
+            f = self._q.get_nowait()
+        return FrameData(f.camera, f.seq, f.t_exposure_ns, f.rgb, f.depth_m, f.K,
+                         stats={"valid_ratio": float(np.count_nonzero(f.depth_m)) / f.depth_m.size})
+
+
+class StereoDepthInput(FrameInput):
+    """A stereo source followed by a depth estimator (timed per stage)."""
+
+    def __init__(self, source: StereoSource, estimator):
+        self.source = source
+        self.estimator = estimator
+
+    def read(self, timeout_s: float) -> FrameData:
+        t0 = time.perf_counter()
+        fr = self.source.read(timeout_s).validate()
+        t1 = time.perf_counter()
+        d = self.estimator.estimate(fr)
+        t2 = time.perf_counter()
+        valid = float(np.count_nonzero(d.valid)) / d.valid.size
+        stats = {"stereo_wait_ms": (t1 - t0) * 1e3, "depth_ms": (t2 - t1) * 1e3, "valid_ratio": valid}
+        return FrameData(fr.camera, fr.seq, fr.t_exposure_ns, fr.left, d.depth_m, fr.K, fr, stats)
+
+    def close(self) -> None:
+        self.source.close()
