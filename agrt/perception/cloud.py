@@ -48,12 +48,23 @@ def backproject(
 def to_world_and_crop(
     pts_cam: np.ndarray, cols: np.ndarray, T_world_cam: np.ndarray, box_min: np.ndarray, box_max: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Map (N, 3) camera points to world and keep those inside the axis-aligned crop box."""
+    """Map (N, 3) camera points to world and keep those inside the axis-aligned crop box.
+
+    Written out per axis on columns: a (N, 3) @ (3, 3) product goes to BLAS, whose thread pool
+    fights torch's right after a voxel step (measured 57-69 ms instead of ~2 ms here), and
+    ``np.all(axis=1)`` over (N, 3) is several times slower than three column masks.
+    """
     R = T_world_cam[:3, :3].astype(np.float32)
     t = T_world_cam[:3, 3].astype(np.float32)
-    pw = pts_cam @ R.T + t
-    keep = np.all((pw >= box_min) & (pw <= box_max), axis=1)
-    return pw[keep], cols[keep]
+    x, y, z = pts_cam[:, 0], pts_cam[:, 1], pts_cam[:, 2]
+    keep = np.ones(len(pts_cam), dtype=bool)
+    world = []
+    for i in range(3):
+        w = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i]
+        keep &= (w >= box_min[i]) & (w <= box_max[i])
+        world.append(w)
+    pw = np.stack([w[keep] for w in world], axis=1)
+    return pw, cols[keep]
 
 
 def voxel_downsample(pts: np.ndarray, cols: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -22,6 +22,9 @@ sees it); only ``torch.jit.load`` (TorchScript's own unpickler, torch types only
 unpickling for some entries (measured with torch 2.13: a crafted ``data/sample_inputs/model.pt``
 runs arbitrary code), so a ``.pt2`` is scanned first and refused unless every entry it would
 unpickle is plain tensors (:func:`inspect_policy`).
+
+The loaded policy, :class:`TorchPolicy`, and :func:`synthetic_cloud` live in
+:mod:`agrt.policy.torch_policy` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -36,11 +39,9 @@ import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from agrt.errors import PolicyError
-from agrt.policy.interface import Policy, PolicyOutput
 from agrt.policy.metadata import (
     METADATA_ENTRY,
     PolicyMetadata,
@@ -48,11 +49,15 @@ from agrt.policy.metadata import (
     open_archive,
     read_policy_file,
 )
+from agrt.policy.torch_policy import (  # noqa: F401  (re-exported: importers use agrt.policy.loader)
+    WARMUP_MAX_POINTS,
+    WARMUP_RUNS,
+    TorchPolicy,
+    synthetic_cloud,
+)
 
 EXPORT_MIN_POINTS, EXPORT_MAX_POINTS = 64, 65536  # dynamic N range of an exported program
 SUFFIX_KIND = {".pt": "torchscript", ".pt2": "export"}
-WARMUP_MAX_POINTS = 2048
-WARMUP_RUNS = 2
 
 
 @contextmanager
@@ -127,7 +132,7 @@ def inspect_policy(path: str | Path) -> tuple[str, PolicyMetadata]:
     return kind, meta
 
 
-# ---------------------------------------------------------------- devices and warm-up input
+# ---------------------------------------------------------------- devices
 
 
 def resolve_device(device: str) -> torch.device:
@@ -151,20 +156,6 @@ def resolve_device(device: str) -> torch.device:
         if dev.index is not None and dev.index >= torch.cuda.device_count():
             raise PolicyError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s)")
     return dev
-
-
-def synthetic_cloud(meta: PolicyMetadata, n: int | None = None, seed: int = 0) -> np.ndarray:
-    """A seeded cloud (n, 6) float32 inside the crop box, grey rgb (no task object colour).
-
-    ``n`` defaults to ``fixed_num_points`` or ``min(max_points, 2048)``.
-    """
-    obs = meta.observation
-    if n is None:
-        n = meta.fixed_num_points or min(obs.max_points, WARMUP_MAX_POINTS)
-    rng = np.random.default_rng(seed)
-    xyz_m = rng.uniform(obs.crop_min_m, obs.crop_max_m, size=(n, 3))  # (n, 3) world
-    rgb = 0.5 + rng.uniform(-0.1, 0.1, size=(n, 1)) + rng.uniform(-0.02, 0.02, size=(n, 3))
-    return np.concatenate([xyz_m, rgb], axis=1).astype(np.float32)
 
 
 # ---------------------------------------------------------------- saving
@@ -268,124 +259,3 @@ def load_policy(
     policy.warm_up()
     policy.load_ms = (time.perf_counter() - t0) * 1e3
     return policy
-
-
-# ---------------------------------------------------------------- the loaded policy
-
-
-class TorchPolicy(Policy):
-    """A policy program running in this process on ``device``."""
-
-    def __init__(
-        self,
-        program,
-        meta: PolicyMetadata,
-        device: torch.device,
-        source: str,
-        kind: str,
-        resample_to_fixed: bool = False,
-    ):
-        self._program = program
-        self._meta = meta
-        self.device = device
-        self.source = source
-        self.kind = kind  # "torchscript" | "export"
-        self.resample_to_fixed = resample_to_fixed
-        self.load_ms = float("nan")
-        self._last_inference_ms = float("nan")
-
-    @property
-    def metadata(self) -> PolicyMetadata:
-        return self._meta
-
-    @property
-    def last_inference_ms(self) -> float:
-        return self._last_inference_ms
-
-    def warm_up(self, runs: int = WARMUP_RUNS) -> None:
-        """Run the synthetic cloud ``runs`` times; outputs must have the metadata's shapes and be
-        finite. TorchScript's profiling executor optimizes on the 2nd call (~200 ms for the
-        benchmark network), so one run would leave that cost to the first real inference."""
-        cloud = synthetic_cloud(self._meta)
-        for _ in range(runs):
-            out = self._infer(cloud, stage="warm-up")
-            parts = {"obj": out.obj_pose9, "head": out.head_pose9, "terminate": out.terminate}
-            for name, a in parts.items():
-                if not np.all(np.isfinite(a)):
-                    raise PolicyError(
-                        f"{self.source}: warm-up output '{name}' is not finite: "
-                        f"{np.ravel(a)[:9].tolist()}"
-                    )
-
-    def predict(self, points_xyzrgb: np.ndarray) -> PolicyOutput:
-        """Infer one chunk from a cloud (N, 6) float32 in world. Values are not validated here:
-        run :func:`agrt.policy.interface.validate_output` before any motion.
-
-        A fixed-shape program (``fixed_num_points`` K) accepts exactly K points; with
-        ``resample_to_fixed`` a cloud of N != K points is deterministically subsampled
-        (evenly spaced indices) or padded (the cloud repeated in order) to K points.
-        """
-        pts = self._check_input(points_xyzrgb)
-        return self._infer(self._fit_point_count(pts), stage="inference")
-
-    def _check_input(self, pts) -> np.ndarray:
-        if not isinstance(pts, np.ndarray) or pts.ndim != 2 or pts.shape[1] != 6:
-            shape = getattr(pts, "shape", type(pts).__name__)
-            raise PolicyError(
-                f"{self.source}: points must be an (N, 6) array [x y z r g b], got {shape}"
-            )
-        if pts.dtype != np.float32:
-            raise PolicyError(f"{self.source}: points must be float32, got {pts.dtype}")
-        obs, n = self._meta.observation, pts.shape[0]
-        if not obs.min_points <= n <= obs.max_points:
-            raise PolicyError(
-                f"{self.source}: cloud has {n} points; this policy takes "
-                f"[{obs.min_points}, {obs.max_points}] (min_points, max_points)"
-            )
-        if not np.all(np.isfinite(pts)):
-            raise PolicyError(f"{self.source}: points contain non-finite values")
-        return pts
-
-    def _fit_point_count(self, pts: np.ndarray) -> np.ndarray:
-        k, n = self._meta.fixed_num_points, pts.shape[0]
-        if k is None or n == k:
-            return pts
-        if not self.resample_to_fixed:
-            raise PolicyError(
-                f"{self.source}: policy was exported for exactly {k} points, got {n}; "
-                "resample the cloud or load with resample_to_fixed=True"
-            )
-        idx = np.linspace(0, n - 1, k).round().astype(np.int64) if n > k else np.arange(k) % n
-        return pts[idx]
-
-    def _infer(self, pts: np.ndarray, stage: str) -> PolicyOutput:
-        t0 = time.perf_counter()
-        try:
-            with torch.inference_mode():
-                x = torch.from_numpy(np.array(pts, dtype=np.float32, copy=True)).to(self.device)
-                raw = self._program(x.unsqueeze(0))  # (1, N, 6)
-                obj, head, term = self._unpack(raw, stage)
-        except PolicyError:
-            raise
-        except Exception as e:  # a model failing on an input is a policy fault, not a crash
-            raise PolicyError(
-                f"{self.source}: {stage} failed on a cloud of {pts.shape[0]} points: "
-                f"{type(e).__name__}: {e}"
-            ) from None
-        self._last_inference_ms = (time.perf_counter() - t0) * 1e3
-        return PolicyOutput(obj_pose9=obj, head_pose9=head, terminate=float(term))
-
-    def _unpack(self, raw, stage: str) -> tuple[np.ndarray, np.ndarray, float]:
-        T = self._meta.horizon
-        want = ((1, T, 9), (1, T, 9), (1,))
-        got = tuple(
-            tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
-            for t in (raw if isinstance(raw, (tuple, list)) else (raw,))
-        )
-        if got != want:
-            raise PolicyError(
-                f"{self.source}: {stage} output shapes {got}; expected (obj, head, terminate) "
-                f"= {want} for horizon T={T} from the metadata"
-            )
-        obj, head, term = (t.detach().to("cpu", torch.float64).numpy() for t in raw)
-        return obj[0], head[0], float(term[0])

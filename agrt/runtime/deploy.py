@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import signal
 import time
 from pathlib import Path
@@ -33,8 +34,22 @@ def check_policy_against_rig(meta, rig) -> None:
                           f"{wlo.tolist()}..{whi.tolist()} (rig '{rig.name}', key 'workspace')")
 
 
+def limit_threads() -> int:
+    """Leave one core to the streamer and drivers: torch/OpenCV pools of the runtime use the
+    rest. Two-thread torch ops on a loaded 2-core machine were 4x slower than one thread
+    (torch.unique of 78k keys: 13.3 ms vs 3.4 ms), and the streamer needs its core."""
+    import cv2
+    import torch
+
+    n = max(1, (os.cpu_count() or 2) - 1)
+    torch.set_num_threads(n)
+    cv2.setNumThreads(n)
+    return n
+
+
 def prepare(robot: str, policy_path: str, rig_path: str | None, device: str = "auto"):
     """Everything that can fail before any process starts: configs, URDFs, policy (+ warm-up)."""
+    limit_threads()
     rig = load_rig(rig_path, manipulator=robot) if rig_path else load_rig(None, manipulator=robot)
     kin = build_arms(rig)
     policy = load_policy(policy_path, device=device)
