@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field, PrivateAttr, field_validator, model_validator
 
+from agrt.config.calibration import CalibrationConfig
 from agrt.config.load import REPO_ROOT, Pose, StrictModel, load_yaml_model
 from agrt.errors import ConfigError
 
@@ -40,6 +41,9 @@ class PerceptionArm(ArmPlacement):
 
     T_pflange_head: Pose = Field(default_factory=Pose)
     T_head_cam: Pose = Field(default_factory=Pose)
+    # Neck configuration that shows all three spheres, used for the first-frame calibration
+    # (the home pose looks past them). None: calibrate wherever the neck is.
+    q_calib_rad: list[float] | None = None
 
 
 class CameraConfig(StrictModel):
@@ -75,15 +79,6 @@ class GateConfig(StrictModel):
     min_valid_ratio: float = Field(default=0.2, ge=0.0, le=1.0)  # depth pixels with a value
     max_head_speed_m_s: float = Field(default=0.5, gt=0.0, le=5.0)  # camera speed at exposure
     max_head_rate_rad_s: float = Field(default=1.5, gt=0.0, le=20.0)
-
-
-class CalibrationSettings(StrictModel):
-    """First-frame sphere calibration and its re-check during the run."""
-
-    enabled: bool = True  # False: use perception.T_world_base as given (measured elsewhere)
-    recheck_every_n_frames: int = Field(default=5, ge=1, le=10000)
-    drift_alarm_m: float = Field(default=0.005, gt=0.0, le=0.1)
-    drift_alarm_rad: float = Field(default=0.0175, gt=0.0, le=0.5)
 
 
 class SphereConfig(StrictModel):
@@ -181,7 +176,7 @@ class RigConfig(StrictModel):
     camera: CameraConfig = Field(default_factory=CameraConfig)
     depth: DepthConfig = Field(default_factory=DepthConfig)
     gates: GateConfig = Field(default_factory=GateConfig)
-    calibration: CalibrationSettings = Field(default_factory=CalibrationSettings)
+    calibration: CalibrationConfig = Field(default_factory=CalibrationConfig)
     spheres: SphereConfig = Field(default_factory=SphereConfig)
     table: BoxObstacle
     obstacles: list[BoxObstacle] = Field(default_factory=list)

@@ -21,16 +21,18 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
-from agrt.config.load import StrictModel
+from agrt.config.calibration import CalibrationConfig  # re-exported: rig key ``calibration``
 from agrt.config.rig import SphereConfig
 from agrt.errors import PerceptionError
-from agrt.geometry import inv_T, is_rigid, make_T, rotation_angle, transform_points
+from agrt.geometry import inv_T, is_rigid, make_T, pose_error, rotation_angle, transform_points
 from agrt.perception.segmentation import Blob, BlobLimits, ColourSegmenter, SphereSegmenter
 from agrt.perception.stereo import StereoFrame
 
 FORMAT = "agrt.world_calibration"
 VERSION = 1
 MAX_BLOBS = 6  # per image; more is clutter, not three spheres
+
+
 
 
 class CalibrationError(PerceptionError):
@@ -44,30 +46,6 @@ class DriftAlarm(CalibrationError):
     def __init__(self, msg: str, report: "DriftReport"):
         super().__init__(msg)
         self.report = report
-
-
-class CalibrationConfig(StrictModel):
-    """Thresholds of sphere detection, validation and drift monitoring (rig key ``calibration``)."""
-
-    hue_tol_deg: float = Field(default=12.0, gt=0, le=90)
-    sat_min: float = Field(default=0.55, ge=0, lt=1)
-    val_min: float = Field(default=0.10, ge=0, lt=1)
-    min_blob_area_px: int = Field(default=20, ge=1)
-    max_blob_area_px: int = Field(default=60000, ge=1)
-    min_axis_ratio: float = Field(default=0.6, gt=0, le=1)
-    row_tol_px: float = Field(default=2.0, gt=0, le=20)  # |v_left - v_right| of a matched pair
-    size_tol: float = Field(default=0.3, gt=0, lt=1)  # |r_blob / r_expected(disparity) - 1|
-    depth_min_m: float = Field(default=0.15, gt=0)
-    depth_max_m: float = Field(default=3.0, gt=0)
-    perspective_iters: int = Field(default=2, ge=0, le=10)
-    angle_tol_deg: float = Field(default=3.0, gt=0, le=30)  # angle at b1 vs configured
-    dist_tol_m: float = Field(default=0.005, gt=0, le=0.1)  # inter-sphere distances vs configured
-    drift_pos_tol_m: float = Field(default=0.005, gt=0, le=0.2)  # per-sphere world position
-    drift_rot_tol_deg: float = Field(default=1.0, gt=0, le=30)
-
-    def segmenter(self, spec: SphereConfig) -> ColourSegmenter:
-        limits = BlobLimits(self.min_blob_area_px, self.max_blob_area_px, self.min_axis_ratio)
-        return ColourSegmenter(spec.colour_rgb, self.hue_tol_deg, self.sat_min, self.val_min, limits)
 
 
 # ---------------------------------------------------------------- detection and triangulation
@@ -188,7 +166,8 @@ def detect_sphere_centres(frame: StereoFrame, segmenter: SphereSegmenter, radius
     if un_l or un_r:
         raise CalibrationError(f"unmatched sphere blobs ({counts}): left [{_describe(un_l)}], right "
                                f"[{_describe(un_r)}]; occluded in one view, out of the depth range "
-                               f"[{cfg.depth_min_m}, {cfg.depth_max_m}] m or not a {radius_m * 1e3:.0f} mm sphere{note}")
+                               f"[{cfg.depth_min_m}, {cfg.depth_max_m}] m or not a {radius_m * 1e3:.0f} mm "
+                               f"sphere{note}")
     if len(pairs) < 3:
         raise CalibrationError(f"only {len(pairs)} of 3 spheres found ({counts}): a sphere is missing, "
                                f"occluded or out of view{note}")
@@ -230,7 +209,8 @@ def label_spheres(centres_cam: np.ndarray, spec: SphereConfig, dist_tol_m: float
         err_swap = abs(np.linalg.norm(b2 - b1) - d01) + abs(np.linalg.norm(b0 - b1) - d21)
         if err_swap < err_kept:
             raise CalibrationError(
-                f"sphere layout is mirrored: with z towards the camera |b0-b1| = {np.linalg.norm(b0 - b1) * 1e3:.1f} mm "
+                f"sphere layout is mirrored: with z towards the camera |b0-b1| = "
+                f"{np.linalg.norm(b0 - b1) * 1e3:.1f} mm "
                 f"and |b2-b1| = {np.linalg.norm(b2 - b1) * 1e3:.1f} mm, configured {d01 * 1e3:.1f} and "
                 f"{d21 * 1e3:.1f} mm; check the placement (b0 on +y, b2 on +x of b1) or the camera is below the table")
     return b0, b1, b2
@@ -297,6 +277,7 @@ class CalibrationResult:
     frame_seq: int = -1
     t_exposure_ns: int = 0
     created_unix_s: float = field(default_factory=time.time)
+    n_views: int = 1  # frames (neck poses) averaged into T_world_pbase
 
     @property
     def max_residual_m(self) -> float:
@@ -308,7 +289,7 @@ class CalibrationResult:
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.created_unix_s)),
             "created_unix_s": self.created_unix_s, "frame_seq": self.frame_seq, "t_exposure_ns": self.t_exposure_ns,
             "T_world_pbase": self.T_world_pbase.tolist(), "T_world_cam": self.T_world_cam.tolist(),
-            "centres_cam_m": self.centres_cam_m.tolist(),
+            "centres_cam_m": self.centres_cam_m.tolist(), "n_views": self.n_views,
             "residuals": {"sphere_m": self.sphere_residual_m.tolist(), "angle_deg": self.angle_error_deg,
                           "distance_m": self.distance_error_m.tolist()},
         }
@@ -356,7 +337,7 @@ class CalibrationResult:
         if centres.shape != (3, 3) or sph.shape != (3,) or dist.shape != (3,):
             raise ValueError("centres_cam_m must be (3, 3), residuals.sphere_m and distance_m (3,)")
         return cls(T_wp, T_wc, centres, sph, float(res["angle_deg"]), dist, str(d["rig"]), str(d["camera"]),
-                   int(d["frame_seq"]), int(d["t_exposure_ns"]), float(d["created_unix_s"]))
+                   int(d["frame_seq"]), int(d["t_exposure_ns"]), float(d["created_unix_s"]), int(d["n_views"]))
 
 
 def camera_in_pbase(kin_neck, q_rad: np.ndarray, perception) -> np.ndarray:
@@ -385,6 +366,46 @@ def calibrate(frame: StereoFrame, T_pbase_cam: np.ndarray, spec: SphereConfig, c
     residual = np.linalg.norm(transform_points(T_world_cam, b) - _configured(spec), axis=1)
     return CalibrationResult(T_world_cam @ inv_T(T_pbase_cam), T_world_cam, b, residual, errs["angle_error_deg"],
                              np.array(errs["distance_error_m"]), rig, frame.camera, frame.seq, frame.t_exposure_ns)
+
+
+def _mean_pose(Ts: list[np.ndarray]) -> np.ndarray:
+    """Mean translation and chordal mean rotation (sum of rotations projected onto SO(3))."""
+    U, _, Vt = np.linalg.svd(np.sum([T[:3, :3] for T in Ts], axis=0))
+    R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return make_T(R, np.mean([T[:3, 3] for T in Ts], axis=0))
+
+
+def calibrate_views(frames: list[StereoFrame], Ts_pbase_cam: list[np.ndarray], spec: SphereConfig,
+                    cfg: CalibrationConfig | None = None, *, segmenter: SphereSegmenter | None = None,
+                    rig: str = "") -> CalibrationResult:
+    """Calibrate on several neck poses and average T_world_pbase: the views' errors are
+    independent, so the error shrinks ~1/sqrt(N). Views that disagree beyond the spread
+    tolerance point at an FK, hand-eye or timing error and raise CalibrationError.
+    Residuals are the worst over the views, mapped through the mean."""
+    cfg = cfg or CalibrationConfig()
+    if not frames or len(frames) != len(Ts_pbase_cam):
+        raise CalibrationError(f"need one camera pose per frame, got {len(frames)} frames, {len(Ts_pbase_cam)} poses")
+    views = []
+    for i, (f, T) in enumerate(zip(frames, Ts_pbase_cam)):
+        try:
+            views.append(calibrate(f, T, spec, cfg, segmenter=segmenter, rig=rig))
+        except CalibrationError as e:
+            raise CalibrationError(f"view {i} (frame {f.seq}): {e}") from None
+    T_mean = _mean_pose([v.T_world_pbase for v in views])
+    for i, v in enumerate(views):
+        dp, dr = pose_error(v.T_world_pbase, T_mean)
+        if dp > cfg.view_spread_tol_m or np.degrees(dr) > cfg.view_spread_tol_deg:
+            raise CalibrationError(f"view {i} disagrees with the mean of {len(views)} views by {dp * 1e3:.1f} mm, "
+                                   f"{np.degrees(dr):.2f} deg (tol {cfg.view_spread_tol_m * 1e3:.1f} mm, "
+                                   f"{cfg.view_spread_tol_deg} deg): check FK, T_head_cam and the frame timing")
+    world = _configured(spec)
+    residual = np.max([np.linalg.norm(transform_points(T_mean @ T, v.centres_cam_m) - world, axis=1)
+                       for v, T in zip(views, Ts_pbase_cam)], axis=0)
+    v0 = views[0]
+    return CalibrationResult(T_mean, T_mean @ Ts_pbase_cam[0], v0.centres_cam_m, residual,
+                             float(np.mean([v.angle_error_deg for v in views])),
+                             np.mean([v.distance_error_m for v in views], axis=0), rig, v0.camera, v0.frame_seq,
+                             v0.t_exposure_ns, n_views=len(views))
 
 
 # ---------------------------------------------------------------- drift monitoring
@@ -437,7 +458,8 @@ class DriftMonitor:
         if alarm:
             self.n_alarms += 1
             if self.raise_on_alarm:
-                raise DriftAlarm(f"calibration drift on frame {frame.seq}: sphere residual {report.max_residual_mm:.1f} mm "
+                raise DriftAlarm(f"calibration drift on frame {frame.seq}: sphere residual "
+                                 f"{report.max_residual_mm:.1f} mm "
                                  f"(tol {self.cfg.drift_pos_tol_m * 1e3:.1f}), rotation {rot_deg:.2f} deg "
                                  f"(tol {self.cfg.drift_rot_tol_deg}); recalibrate", report)
         return report

@@ -293,6 +293,7 @@ SUPPORTED_STEREO_VERSIONS = (1,)
 STEREO_SUFFIX_KIND = {".pt": "torchscript", ".pt2": "export"}
 WARMUP_SIZE_PX = (376, 672)  # (h, w) default warm-up input of a dynamic-size model (ZED Mini VGA)
 WARMUP_RUNS = 2  # TorchScript's profiling executor optimises on the 2nd call
+SANITY_SHIFT_PX, SANITY_TOL_PX = 8, 1.0  # load-time check: a pair with known constant disparity
 
 Vec3 = tuple[float, float, float]
 
@@ -434,8 +435,10 @@ def save_stereo_model(module_or_program, path: str | Path, metadata: StereoModel
     elif kind == "export" and not isinstance(program, torch.export.ExportedProgram):
         if not metadata.input.fixed:
             raise PerceptionError(f"{path}: export a dynamic-size model yourself (torch.export with dynamic_shapes)")
-        x = torch.zeros((1, 3, metadata.input.height_px, metadata.input.width_px))
-        program = torch.export.export(program.eval(), (x, x))
+        shape = (1, 3, metadata.input.height_px, metadata.input.width_px)
+        # two distinct tensors: export specialises on aliasing, so passing one tensor twice
+        # would record a program that only works when left and right are the same object
+        program = torch.export.export(program.eval(), (torch.zeros(shape), torch.zeros(shape)))
     bare = io.BytesIO()
     with _as_perception_error():
         _serialize(program, kind, bare, {})
@@ -464,16 +467,20 @@ class TorchStereoEstimator(DepthEstimator):
     ``(1, 1, h, w)`` or ``(1, h, w)``. Loading validates the archive, the metadata and the
     content hash before torch sees the file (a ``.pt2`` whose loading would unpickle anything
     but plain tensors is refused), then warms up on zero images and checks the output shape
-    and finiteness. Pixels with non-finite disparity, disparity above ``max_disparity_px`` or
-    depth outside ``[min_depth_m, max_depth_m]`` are invalid; there is no left-right check.
+    and finiteness, and (``sanity_check``) that a textured pair with a known 8 px shift comes
+    back as 8 +- 1 px. ``warmup_size_px`` (h, w) is the warm-up size of a dynamic-size model:
+    pass the camera's frame size. Pixels with non-finite disparity, disparity above
+    ``max_disparity_px`` or depth outside ``[min_depth_m, max_depth_m]`` are invalid; there is
+    no left-right check. A resized input's disparity is upsampled bilinearly (edges blend).
     """
 
     kind = "torch"
 
     def __init__(self, path: str | Path, device: str = "auto", min_depth_m: float = 0.3, max_depth_m: float = 2.0,
-                 warmup_size_px: tuple[int, int] = WARMUP_SIZE_PX):
+                 warmup_size_px: tuple[int, int] = WARMUP_SIZE_PX, sanity_check: bool = True):
         t0 = time.perf_counter()
         _check_range(min_depth_m, max_depth_m)
+        self.sanity_check = sanity_check
         self.warmup_size_px = tuple(warmup_size_px)  # (h, w): the frame size, for a dynamic-size model
         self.source, self.min_depth_m, self.max_depth_m = str(path), float(min_depth_m), float(max_depth_m)
         self.format, self.metadata = inspect_stereo_model(path)
@@ -483,24 +490,42 @@ class TorchStereoEstimator(DepthEstimator):
         spec = self.metadata.input
         gain = 1.0 / 255.0 if spec.scale == "unit" else 1.0
         std = torch.tensor(spec.std, dtype=torch.float32, device=self.device).view(1, 3, 1, 1)
-        self._gain = (gain / std)  # x = rgb * gain / std - mean / std
+        self._gain = gain / std  # x = rgb * gain / std - mean / std
         self._offset = torch.tensor(spec.mean, dtype=torch.float32, device=self.device).view(1, 3, 1, 1) / std
         self._lock = threading.Lock()
         self.warm_up()
         self.load_ms = _ms(t0)
 
     def warm_up(self, runs: int = WARMUP_RUNS) -> None:
-        """Run zero images at the model's input size; output must be the right shape and finite."""
+        """Run zero images at the model's input size (output must have the input's size and be
+        finite), then, with ``sanity_check``, a textured pair shifted by a known disparity."""
         spec = self.metadata.input
         if spec.fixed:
             h, w = spec.height_px, spec.width_px
         else:
             h, w = (_round_up(int(n), spec.multiple_of) for n in self.warmup_size_px)
-        zeros = torch.zeros((1, 3, h, w), dtype=torch.float32, device=self.device)
         for _ in range(runs):
-            disp = self._run(zeros, zeros, "warm-up")
+            zeros = [torch.zeros((1, 3, h, w), dtype=torch.float32, device=self.device) for _ in range(2)]
+            disp = self._run(*zeros, "warm-up")
             if not np.all(np.isfinite(disp)):
                 raise PerceptionError(f"{self.source}: warm-up on zero images gave non-finite disparity")
+        if self.sanity_check:
+            self._check_known_shift(h, w)
+
+    def _check_known_shift(self, h: int, w: int) -> None:
+        """A blurred random texture with constant disparity SANITY_SHIFT_PX must come back as
+        that disparity: catches swapped views, wrong channel order or normalisation, wrong sign."""
+        s = SANITY_SHIFT_PX
+        tex = np.random.default_rng(0).integers(0, 256, (h, w + s), dtype=np.uint8)
+        tex = np.repeat(cv2.GaussianBlur(tex, (0, 0), 1.0)[..., None], 3, axis=2)  # (h, w + s, 3)
+        left, right = tex[:, :w], tex[:, s:s + w]  # column c: u_left = c, u_right = c - s
+        disp = self._run(self._tensor(left), self._tensor(right), "sanity check")
+        inner = disp[h // 8: h - h // 8, max(2 * s, w // 8): w - w // 8]
+        got = float(np.median(inner)) if inner.size else float("nan")
+        if not abs(got - s) <= SANITY_TOL_PX:
+            raise PerceptionError(f"{self.source}: sanity check failed: median disparity {got:.2f} px on a "
+                                  f"textured pair shifted by {s} px (left/right swapped, wrong colour "
+                                  "order or normalisation in the metadata?)")
 
     def _run(self, left: torch.Tensor, right: torch.Tensor, stage: str) -> np.ndarray:
         h, w = left.shape[2], left.shape[3]

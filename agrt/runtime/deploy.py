@@ -68,12 +68,12 @@ def make_frame_input(rig, bus):
                                                                                         **rig.depth.params))
 
 
-def make_calibrator(rig, kin):
+def make_calibrator(rig, kin, run_dir: Path | None = None):
     if not rig.calibration.enabled or rig.camera.kind != "stereo":
         return None
     from agrt.runtime.calibrator import RuntimeCalibrator
 
-    return RuntimeCalibrator(rig, kin[NECK])
+    return RuntimeCalibrator(rig, kin[NECK], run_dir)
 
 
 def _builder(rig, kin, meta) -> WorldCloudBuilder:
@@ -125,7 +125,7 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
             peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s)
             frames = make_frame_input(rig, bus)
             rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold,
-                         frames, say, make_calibrator(rig, kin))
+                         frames, say, make_calibrator(rig, kin, run_dir))
             try:
                 asyncio.run(_run_episode(rt))
                 report.outcome, report.reason, code = "terminated", "termination flag", 0

@@ -14,6 +14,7 @@ import numpy as np
 class State(str, Enum):
     CONNECT = "connect"
     ARM = "arm"
+    CALIBRATE = "calibrate"
     PREFLIGHT = "preflight"
     HOME = "home"
     PRE_GRASP = "pre_grasp"

@@ -21,7 +21,7 @@ from agrt.planning.planner import MANIP, NECK, PlanResult
 from agrt.policy.interface import validate_output
 from agrt.runtime.episode import ChunkRecord, EpisodeReport, State
 from agrt.runtime.latency import LatencyRecorder
-from agrt.runtime.pregrasp import pregrasp_targets
+from agrt.runtime.pregrasp import joint_move, pregrasp_targets
 
 log = logging.getLogger("agrt.runtime")
 PREFLIGHT_START_GAP_S = 10.0
@@ -179,6 +179,8 @@ class Runtime:
         t_start = time.monotonic()
         try:
             await self._connect_and_arm()
+            await self._calibrate_world()
+            await self._go_home()
             lift_plan = await self._preflight()
             await self._pregrasp(lift_plan)
             await self._motion(t_start)
@@ -206,12 +208,10 @@ class Runtime:
             if info.joint_names != want:
                 raise AgrtError(f"driver '{role}' reports joints {info.joint_names}, config expects {want}")
         try:  # the camera is a peer like the drivers: wait for it while connecting
-            first = await asyncio.to_thread(self.frames.read, self.rig.drivers.connect_timeout_s)
+            await asyncio.to_thread(self.frames.read, self.rig.drivers.connect_timeout_s)
         except PerceptionError as e:
             raise PerceptionError(f"camera '{self.rig.camera.name}' not ready within "
                                   f"{self.rig.drivers.connect_timeout_s:.0f} s of connecting: {e}") from None
-        if self.calibrator is not None:
-            await self._calibrate(first)
         self._enter(State.ARM)
         for role in (MANIP, NECK):
             await asyncio.to_thread(driver_control, self.bus, role, "enable", "episode start")
@@ -219,16 +219,45 @@ class Runtime:
         self.peers.mark_armed()
         self._check_peers()
 
-    async def _calibrate(self, first) -> None:
-        """World calibration on the first frame (DESIGN §1); an error here stops before motion."""
-        if first.stereo is None:
+    async def _calibrate_world(self) -> None:
+        """World calibration (DESIGN §1): the neck goes to the rig's calibration pose, the first
+        frame taken there at rest solves T_world_pbase. Any error stops before the policy runs."""
+        if self.calibrator is None:
+            return
+        self._enter(State.CALIBRATE)
+        q_calib = self.rig.perception.q_calib_rad
+        if q_calib is not None:
+            start = self._start()
+            res = joint_move(self.planner, start, {MANIP: start[MANIP][1], NECK: np.asarray(q_calib, float)},
+                             "the calibration pose")
+            if res is not None:
+                await self._execute(res, "calibration_pose")
+        frame = await self._frame_after(now_ns())
+        if frame.stereo is None:
             raise PerceptionError("calibration needs a stereo frame; this camera input gives none "
                                   "(set calibration.enabled: false with camera.kind sim_rgbd)")
-        t_exp = first.t_exposure_ns - int(self.rig.camera.latency_s * 1e9)
-        q_neck = self.peers.history[NECK].at(t_exp)
-        res = await asyncio.to_thread(self.calibrator.calibrate, first, q_neck)
+        t_exp = frame.t_exposure_ns - int(self.rig.camera.latency_s * 1e9)
+        res = await asyncio.to_thread(self.calibrator.calibrate, frame, self.peers.history[NECK].at(t_exp))
         self.report.calibration = res
         self.say(f"[agrt] calibrated T_world_pbase: {res['summary']}")
+
+    async def _frame_after(self, t_ns: int):
+        """The first frame exposed after ``t_ns`` (e.g. once the neck is at rest)."""
+        deadline = time.monotonic() + self.rig.drivers.connect_timeout_s
+        while time.monotonic() < deadline:
+            self._check_peers()
+            frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s)
+            if frame.t_exposure_ns > t_ns:
+                return frame
+        raise PerceptionError(f"no frame exposed after the calibration pose was reached within "
+                              f"{self.rig.drivers.connect_timeout_s:.0f} s")
+
+    async def _go_home(self) -> None:
+        self._enter(State.HOME)
+        res = joint_move(self.planner, self._start(), {r: self.planner.kin[r].config.q_home_rad
+                                                      for r in (MANIP, NECK)}, "home")
+        if res is not None:
+            await self._execute(res, "home")
 
     async def _preflight(self) -> PlanResult:
         """Go/no-go before anything moves: the first real observation through the policy and
@@ -252,8 +281,7 @@ class Runtime:
         return segments
 
     async def _pregrasp(self, segments) -> None:
-        self._enter(State.HOME)
-        if segments.home is not None:
+        if segments.home is not None:  # only when something moved the arms since _go_home
             await self._execute(segments.home, "home")
         self._enter(State.PRE_GRASP)
         await self._execute(segments.rebase(self._start()), "pre_grasp")

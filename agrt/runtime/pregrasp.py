@@ -42,8 +42,9 @@ def _segment(T0: np.ndarray, T1: np.ndarray, n: int) -> np.ndarray:
     return np.stack([interpolate_T(T0, T1, float(x)) for x in s])
 
 
-def _home_move(planner: MotionPlanner, start) -> PlanResult | None:
-    goal = {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}
+def joint_move(planner: MotionPlanner, start, goal: dict[str, np.ndarray], what: str) -> PlanResult | None:
+    """Checked joint-space move of both arms to ``goal`` at a quarter of their speed limits,
+    or None when already there."""
     dist = {r: np.abs(goal[r] - start[r][1]) / planner.kin[r].config.v_max_rad_s for r in goal}
     t_need = max(float(d.max()) for d in dist.values()) / 0.25
     if t_need < 0.02:
@@ -51,8 +52,12 @@ def _home_move(planner: MotionPlanner, start) -> PlanResult | None:
     t_ns = _times(now_ns() + int(START_MARGIN_S * 1e9), t_need + 0.5)
     res = planner.plan_joint_move(t_ns, goal, {r: (now_ns(), start[r][1]) for r in goal})
     if not res.ok:
-        raise PlanningError(f"move to home rejected: {res.reason}")
+        raise PlanningError(f"move to {what} rejected: {res.reason}")
     return res
+
+
+def _home_move(planner: MotionPlanner, start) -> PlanResult | None:
+    return joint_move(planner, start, {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}, "home")
 
 
 def pregrasp_targets(rig, planner: MotionPlanner, start: dict[str, tuple[int, np.ndarray]]) -> PregraspPlan:

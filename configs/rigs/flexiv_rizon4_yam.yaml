@@ -16,6 +16,8 @@ perception:
   T_pflange_head: {xyz_m: [0.0, 0.0, -0.03], rpy_rad: [3.141592653589793, 0.0, 1.5707963267948966]}
   # Hand-eye: left rectified camera in the head frame.
   T_head_cam: {xyz_m: [-0.0315, 0.0, 0.01], rpy_rad: [0.0, 0.0, 0.0]}
+  # Shows all three spheres (the home pose looks past b0/b1): used for the first-frame calibration.
+  q_calib_rad: [0.056, 0.875, 0.705, -0.744, 0.173, -0.107]
 camera:
   name: head
   kind: sim_rgbd
