@@ -1,4 +1,4 @@
-"""``agrt`` command line: deploy, check."""
+"""``agrt`` command line: deploy, check, calibrate."""
 
 from __future__ import annotations
 
@@ -41,6 +41,13 @@ def _cmd_check(a) -> int:
     return 0
 
 
+def _cmd_calibrate(a) -> int:
+    from agrt.runtime.calibrate_cmd import run_calibrate
+
+    q = [float(x) for x in a.q_neck_rad.split(",")] if a.q_neck_rad else None
+    return run_calibrate(a.robot, a.rig, Path(a.out), Path(a.recording) if a.recording else None, q, a.timeout_s)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="agrt", description="Active-vision policy deployment runtime")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -58,6 +65,14 @@ def main(argv=None) -> int:
     c.add_argument("--policy")
     c.add_argument("--device", default="auto")
     c.set_defaults(func=_cmd_check)
+    k = sub.add_parser("calibrate", help="solve the world frame from the three spheres (moves nothing)")
+    k.add_argument("--robot", required=True)
+    k.add_argument("--rig")
+    k.add_argument("--out", default="calibration.json")
+    k.add_argument("--recording", help="a recorded episode directory instead of the live camera")
+    k.add_argument("--q-neck-rad", help="neck joint state at the recorded frame, comma separated")
+    k.add_argument("--timeout-s", type=float, default=10.0)
+    k.set_defaults(func=_cmd_calibrate)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
