@@ -1,0 +1,219 @@
+"""The servo loop's building blocks (DESIGN §5): contract parameters, the per-tick command,
+the fixed-rate loop, the jerk-limited stop ramp, and ``serve`` for a driver process.
+
+``RateLoop`` sleeps then spins to absolute monotonic deadlines (SCHED_FIFO when asked and
+permitted); ``StopRamp`` decelerates within the acceleration and jerk limits and rests.
+:class:`drivers.base.DriverBase` ties them to the hardware hooks; all names here are also
+importable from ``drivers.base``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+import ruckig
+
+from agrt.errors import DriverError
+
+if TYPE_CHECKING:
+    from drivers.base import DriverBase
+
+log = logging.getLogger("drivers.base")  # one logger for the driver contract, whatever the module
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Contract parameters (robot file ``driver.params`` or process flags); units in names."""
+
+    setpoint_timeout_s: float = 0.1  # newest valid setpoint older than this: watchdog trip
+    extrapolate_max_s: float = 0.03  # a setpoint is sampled at most this long after its t_ns
+    state_rate_hz: float = 0.0  # 0: publish state at the native rate
+    realtime_priority: int = 0  # SCHED_FIFO priority of the loop thread; 0: do not ask
+    spin_s: float = 0.0003  # busy-wait before each tick
+    limit_tol_rad: float = 0.01  # a setpoint beyond a position limit by more: fault
+    jump_tol_rad: float = 0.02  # a setpoint this far beyond one tick's reach: rejected
+    vel_tol: float = 0.02  # relative slack of the per-tick position-step (velocity) clamp
+
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "setpoint_timeout_s": (0.005, 10.0), "extrapolate_max_s": (0.0, 1.0),
+        "state_rate_hz": (0.0, 2000.0), "realtime_priority": (0, 99), "spin_s": (0.0, 0.005),
+        "limit_tol_rad": (0.0, 0.2), "jump_tol_rad": (0.0, 0.5), "vel_tol": (0.0, 1.0),
+    }
+
+    @classmethod
+    def split(cls, params: dict[str, Any], where: str) -> tuple["DriverParams", dict[str, Any]]:
+        """(contract params, the rest for the hardware adapter); range errors name ``where``."""
+        names = {f.name for f in fields(cls)}
+        mine = {k: v for k, v in params.items() if k in names and v is not None}
+        for k, v in mine.items():
+            lo, hi = cls.RANGES[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise DriverError(f"{where}: driver param '{k}' = {v!r} outside [{lo}, {hi}]")
+        return cls(**mine), {k: v for k, v in params.items() if k not in names}
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the driver writes in one tick; joint order of the robot config."""
+
+    q_rad: np.ndarray  # (n,)
+    dq_rad_s: np.ndarray  # (n,)
+    ddq_rad_s2: np.ndarray  # (n,)
+    gripper_m: float | None
+    seq: int = -1  # setpoint it came from; -1 when the driver generated it
+    plan_id: int = -1
+    source: str = "hold"  # setpoint | ramp | hold
+    clamped: bool = False
+    tick: int = 0  # index on the loop's schedule
+    t_ns: int = 0  # scheduled time of the tick (bus time base)
+    t_setpoint_ns: int = 0  # t_ns of the setpoint sampled (t_ns - t_setpoint_ns: extrapolated); 0 if none
+
+
+class RateLoop:
+    """Fixed-rate ticks on absolute monotonic deadlines: ``time.sleep`` to ``spin_s`` before each
+    deadline, then busy-wait (facts/apis.md §5). A tick more than one period late skips the
+    missed ticks (counted in ``overruns``); tick indices stay on the original grid."""
+
+    def __init__(self, rate_hz: float, spin_s: float = 3e-4, rt_priority: int = 0, n_stats: int = 8192):
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.spin_ns = int(spin_s * 1e9)
+        self.rt_priority = rt_priority
+        self.tick = -1
+        self.overruns = 0
+        self.realtime = "SCHED_OTHER (not requested)"
+        self._t0_ns: int | None = None
+        self._late_ns = np.zeros(n_stats, dtype=np.int64)  # ring of tick lateness
+        self._n = 0
+
+    def enter_realtime(self) -> str:
+        """Ask for SCHED_FIFO for the calling thread; fall back to normal scheduling."""
+        if self.rt_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                self.realtime = f"SCHED_FIFO {self.rt_priority}"
+            except (OSError, AttributeError) as e:
+                self.realtime = f"SCHED_OTHER (SCHED_FIFO {self.rt_priority} refused: {e})"
+        return self.realtime
+
+    def wait(self) -> int:
+        """Block until the next deadline; return the tick index."""
+        now = time.monotonic_ns()
+        if self._t0_ns is None:
+            self._t0_ns, self.tick = now, 0
+            return 0
+        self.tick += 1
+        deadline = self._t0_ns + self.tick * self.period_ns
+        if now > deadline + self.period_ns:
+            missed = (now - deadline) // self.period_ns
+            self.tick += missed
+            self.overruns += missed
+            deadline += missed * self.period_ns
+        if deadline - self.spin_ns > now:
+            time.sleep((deadline - self.spin_ns - now) / 1e9)
+        while (now := time.monotonic_ns()) < deadline:
+            pass
+        self._late_ns[self._n % len(self._late_ns)] = now - deadline
+        self._n += 1
+        return self.tick
+
+    def scheduled_wall_ns(self) -> int:
+        """Scheduled time of the current tick in the bus time base (wall clock, ns)."""
+        return self._t0_ns + self.tick * self.period_ns + (time.time_ns() - time.monotonic_ns())
+
+    def stats(self) -> dict[str, Any]:
+        late_us = self._late_ns[: min(self._n, len(self._late_ns))] / 1e3
+        if late_us.size == 0:
+            return {"ticks": 0, "overruns": self.overruns, "clock": self.realtime}
+        p50, p99, p999 = np.percentile(late_us, [50, 99, 99.9])
+        return {"ticks": self.tick + 1, "overruns": self.overruns, "clock": self.realtime,
+                "late_p50_us": float(p50), "late_p99_us": float(p99), "late_p999_us": float(p999),
+                "late_max_us": float(late_us.max()), "period_us": self.period_ns / 1e3}
+
+
+class StopRamp:
+    """Jerk-limited deceleration to zero velocity (ruckig velocity interface, phase-synchronised:
+    the joints' velocities stay proportional, so the stop stays on the path's tangent), then rest.
+    Falls back to a per-joint constant-deceleration ramp if ruckig refuses the input."""
+
+    def __init__(self, dof: int, period_s: float, v_max, a_max, j_max):
+        self.period_s = period_s
+        self.a_max = np.asarray(a_max, dtype=float)
+        self._otg = ruckig.Ruckig(dof, period_s)
+        self._inp = inp = ruckig.InputParameter(dof)
+        self._out = ruckig.OutputParameter(dof)
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.synchronization = ruckig.Synchronization.Phase  # proportional profiles (Time if impossible)
+        inp.max_velocity, inp.max_acceleration = list(v_max), list(a_max)
+        inp.max_jerk = list(j_max)
+        inp.target_velocity = inp.target_acceleration = [0.0] * dof
+        self.active = False
+        self._fallback = False
+        self._state = (np.zeros(dof),) * 3
+
+    def start(self, q, dq, ddq) -> None:
+        ddq = np.clip(ddq, -self.a_max, self.a_max)
+        self._inp.current_position, self._inp.current_velocity = list(q), list(dq)
+        self._inp.current_acceleration = list(ddq)
+        self._state = (np.array(q, dtype=float), np.array(dq, dtype=float), ddq)
+        self.active, self._fallback = True, False
+
+    def cancel(self) -> None:
+        self.active = False
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """(q, dq, ddq, done) one period later; after ``done`` the ramp is inactive."""
+        if not self._fallback:
+            try:
+                res = self._otg.update(self._inp, self._out)
+            except ruckig.RuckigError:  # invalid input raises instead of returning an error code
+                res = ruckig.Result.Error
+            if res in (ruckig.Result.Working, ruckig.Result.Finished):
+                self._out.pass_to_input(self._inp)
+                o = self._out
+                q, dq, ddq = np.array(o.new_position), np.array(o.new_velocity), np.array(o.new_acceleration)
+                return self._finish(q, dq, ddq, res == ruckig.Result.Finished)
+            self._fallback = True
+        q, dq, _ = self._state
+        dv = np.clip(-dq, -self.a_max * self.period_s, self.a_max * self.period_s)
+        dq1 = dq + dv
+        return self._finish(q + 0.5 * (dq + dq1) * self.period_s, dq1, dv / self.period_s, not np.any(dq1))
+
+    def _finish(self, q, dq, ddq, done: bool):
+        if done:
+            dq, ddq = np.zeros_like(dq), np.zeros_like(ddq)
+            self.active = False
+        self._state = (q, dq, ddq)
+        return q, dq, ddq, done
+
+
+def serve(driver: DriverBase, *, exit_when_parent_dies: bool = False, poll_s: float = 0.05,
+          on_started=None) -> int:
+    """Run ``driver`` until SIGTERM/SIGINT, a ``shutdown`` request or the parent's death;
+    always closes it (decelerating first if it moves). ``on_started(driver)`` runs once up."""
+    stop = threading.Event()
+    handlers = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    parent = os.getppid()
+    try:
+        driver.start()
+        if on_started is not None:
+            on_started(driver)
+        while not stop.is_set() and not driver.stopped.is_set():
+            if exit_when_parent_dies and os.getppid() != parent:
+                log.warning("driver %s: parent process %d died; stopping", driver.arm, parent)
+                break
+            stop.wait(poll_s)
+    finally:
+        driver.close()
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    if driver.crashed:
+        log.error("driver %s: %s", driver.arm, driver.crashed)
+        return 1
+    return 0
