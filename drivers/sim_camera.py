@@ -1,19 +1,27 @@
-"""Simulated RGB-D camera on the perception arm's flange (DESIGN §1, §8), as a process.
+"""Simulated camera on the perception arm's flange (DESIGN §1, §8), as a process: RGB-D
+and/or a rectified ZED-Mini-like stereo pair.
 
 Each frame is exposed at a fixed-rate instant ``t_exp``. The camera pose at that instant is
 ``T_world_cam = T_world_pbase @ FK_neck(q_neck(t_exp)) @ T_pflange_head @ T_head_cam``, with
 ``q_neck`` interpolated between the neck states around ``t_exp``; the task object follows
 the manipulator's TCP while grasped (:class:`drivers.sim_scene.GraspAttachment`, evaluated
 with the manip state at ``t_exp``). The frame is published ``max(latency_s, 10 ms)`` after
-``t_exp`` (so the state after the exposure has arrived) as ``RgbdFrame`` on
-``keys.camera_rgbd(camera.name)``, stamped with ``t_exposure_ns = t_exp``.
+``t_exp`` (so the state after the exposure has arrived), stamped with ``t_exposure_ns = t_exp``:
+``--mode rgbd`` publishes ``RgbdFrame`` on ``keys.camera_rgbd(camera.name)``, ``--mode stereo``
+``StereoFrameMsg`` on ``keys.camera_stereo(camera.name)``, ``--mode both`` (default) both.
+The stereo pair is rendered already rectified: the right view is the left camera moved by
+``STEREO_BASELINE_M`` (the ZED Mini's 63 mm) along its own x axis, with the same K, so a
+point at depth z has disparity ``fx * B / z``. Two renders per frame (~26 ms each at 672x376);
+in ``both`` the RGB-D frame is published before the right view is drawn, so its latency is
+that of ``rgbd``. ``render_ms`` in the log covers both views.
 
-Log (``--log``, JSONL): a header (camera, size, K, rate), then per frame ``seq``,
+Log (``--log``, JSONL): a header (camera, size, K, rate, mode, baseline_m), then per frame ``seq``,
 ``t_exposure_ns``, ``T_world_cam`` and ``T_world_obj`` (ground truth, 4x4 row lists),
 ``attached``, ``q_neck``, ``pose_stale`` (no neck state around t_exp: newest used),
 ``render_ms``; ``skipped`` counts frames dropped because rendering fell behind.
 
-    python -m drivers.sim_camera --rig configs/rigs/ur5_yam.yaml [--rate-hz 10] [--log runs/x/camera.jsonl]
+    python -m drivers.sim_camera --rig configs/rigs/ur5_yam.yaml [--rate-hz 10] [--mode both]
+        [--log runs/x/camera.jsonl]
 """
 
 from __future__ import annotations
@@ -25,25 +33,29 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from agrt.bus.messages import ArmState, RgbdFrame
+from agrt.bus.messages import ArmState, RgbdFrame, StereoFrameMsg
 from agrt.bus.session import Bus
 from agrt.clock import now_ns
 from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig, RigConfig
 from agrt.config.robot import RobotConfig
-from agrt.errors import AgrtError, PerceptionError
+from agrt.errors import AgrtError, ConfigError, PerceptionError
+from agrt.geometry import make_T
 from agrt.perception.state_history import JointStateHistory
+from agrt.perception.zed import ZED_MINI_BASELINE_M
 from agrt.robot.kinematics import ArmKinematics
 from drivers.sim_log import JsonlWriter
 from drivers.sim_scene import GraspAttachment, SimScene
 
 log = logging.getLogger("drivers.sim_camera")
 SETTLE_S = 0.01  # wait after the exposure so the neck state after it has arrived
+STEREO_BASELINE_M = ZED_MINI_BASELINE_M  # 0.063 m
+MODES = ("rgbd", "stereo", "both")
 
 
 @dataclass(frozen=True)
@@ -56,14 +68,21 @@ class SimFrame:
     attached: bool
     q_neck_rad: np.ndarray  # (n,)
     pose_stale: bool
-    render_ms: float
+    render_ms: float  # both views when stereo
+    right: np.ndarray | None = None  # (h, w, 3) uint8, rectified right view (stereo modes)
 
 
 class SimCameraModel:
     """Everything but the bus: arm states in, frames with ground truth out. Feed states from
-    any thread (``on_neck_state``/``on_manip_state``); call ``frame_at`` from one thread."""
+    any thread (``on_neck_state``/``on_manip_state``); call ``frame_at`` from one thread.
+    ``mode`` stereo/both also renders the right view (``SimFrame.right``)."""
 
-    def __init__(self, rig: RigConfig, neck: RobotConfig, manip: RobotConfig):
+    def __init__(self, rig: RigConfig, neck: RobotConfig, manip: RobotConfig, mode: str = "both"):
+        if mode not in MODES:
+            raise ConfigError(f"sim camera mode {mode!r}; allowed: {list(MODES)}")
+        self.mode = mode
+        self.baseline_m = STEREO_BASELINE_M
+        self.T_cam_right = make_T(p=[STEREO_BASELINE_M, 0.0, 0.0])  # right eye at +B along the left x axis
         self.rig, self.cam = rig, rig.camera
         self.K = self.cam.K()
         self.scene = SimScene.from_rig(rig)
@@ -106,7 +125,9 @@ class SimCameraModel:
             self.grasp.update(self.manip_kin.fk_ee(q_g[:-1]), grip)
         return self.grasp.T_world_obj
 
-    def frame_at(self, t_ns: int) -> SimFrame | None:
+    def frame_at(self, t_ns: int, with_right: bool | None = None) -> SimFrame | None:
+        """The frame exposed at ``t_ns`` (None before any neck state); the right view too when
+        ``with_right`` (default: the mode is stereo or both)."""
         pose = self.T_world_cam_at(t_ns)
         if pose is None:
             return None
@@ -117,7 +138,17 @@ class SimCameraModel:
         c = self.cam
         rgb, depth = self.scene.render(T_world_cam, self.K, c.width_px, c.height_px, c.depth_min_m, c.depth_max_m)
         ms = (time.perf_counter() - t0) * 1e3
-        return SimFrame(t_ns, rgb, depth, T_world_cam, T_world_obj.copy(), self.grasp.attached, q_neck, stale, ms)
+        fr = SimFrame(t_ns, rgb, depth, T_world_cam, T_world_obj.copy(), self.grasp.attached, q_neck, stale, ms)
+        if with_right is None:
+            with_right = self.mode != "rgbd"
+        return self.add_right(fr) if with_right else fr
+
+    def add_right(self, fr: SimFrame) -> SimFrame:
+        """``fr`` with its right view rendered (the scene still holds ``fr``'s object pose)."""
+        t0 = time.perf_counter()
+        c = self.cam
+        right, _ = self.scene.render(fr.T_world_cam @ self.T_cam_right, self.K, c.width_px, c.height_px)
+        return replace(fr, right=right, render_ms=fr.render_ms + (time.perf_counter() - t0) * 1e3)
 
 
 def _rows(T: np.ndarray) -> list[list[float]]:
@@ -141,11 +172,15 @@ class SimCamera:
         try:
             bus.subscribe(bus.keys.state("neck"), ArmState, m.on_neck_state)
             bus.subscribe(bus.keys.state("manip"), ArmState, m.on_manip_state)
-            pub = bus.publisher(bus.keys.camera_rgbd(cam.name), block=True)
+            pubs = {}
+            if m.mode != "stereo":
+                pubs["rgbd"] = bus.publisher(bus.keys.camera_rgbd(cam.name), block=True)
+            if m.mode != "rgbd":
+                pubs["stereo"] = bus.publisher(bus.keys.camera_stereo(cam.name), block=True)
             if writer:
                 writer.write({"type": "header", "camera": cam.name, "width_px": cam.width_px,
                               "height_px": cam.height_px, "K": _rows(m.K), "rate_hz": 1e9 / self.period_ns,
-                              "rig": m.rig.name})
+                              "rig": m.rig.name, "mode": m.mode, "baseline_m": m.baseline_m})
             parent = os.getppid()
             t_exp = (now_ns() // self.period_ns + 1) * self.period_ns
             delay_ns = int(max(cam.latency_s, SETTLE_S) * 1e9)
@@ -159,7 +194,7 @@ class SimCamera:
                 if behind > 0:  # rendering fell behind: drop frames, never publish them late
                     self.skipped += behind
                     t_exp += behind * self.period_ns
-                self._frame(t_exp, pub, writer)
+                self._frame(t_exp, pubs, writer)
                 t_exp += self.period_ns
         finally:
             bus.close()
@@ -167,14 +202,19 @@ class SimCamera:
                 writer.write({"type": "summary", "frames": self.seq, "skipped": self.skipped})
                 writer.close()
 
-    def _frame(self, t_exp: int, pub, writer: JsonlWriter | None) -> None:
-        fr = self.model.frame_at(t_exp)
+    def _frame(self, t_exp: int, pubs: dict, writer: JsonlWriter | None) -> None:
+        fr = self.model.frame_at(t_exp, with_right=False)  # RGB-D goes out before the right view is drawn
         if fr is None:
             log.info("no neck state yet; frame at %d not rendered", t_exp)
             return
         self.seq += 1
         cam = self.model.cam
-        pub.put(RgbdFrame(cam.name, self.seq, t_exp, self.model.K, fr.rgb, fr.depth_m).encode())
+        if "rgbd" in pubs:
+            pubs["rgbd"].put(RgbdFrame(cam.name, self.seq, t_exp, self.model.K, fr.rgb, fr.depth_m).encode())
+        if "stereo" in pubs:
+            fr = self.model.add_right(fr)
+            pubs["stereo"].put(StereoFrameMsg(cam.name, self.seq, t_exp, self.model.K, self.model.baseline_m,
+                                              fr.rgb, fr.right).encode())
         if writer:
             writer.write({"type": "frame", "seq": self.seq, "t_exposure_ns": t_exp,
                           "T_world_cam": _rows(fr.T_world_cam), "T_world_obj": _rows(fr.T_world_obj),
@@ -189,6 +229,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
     ap.add_argument("--rate-hz", type=float, help="frame rate (default: rig camera.rate_hz)")
     ap.add_argument("--log", type=Path, help="JSONL log with ground-truth poses per frame")
+    ap.add_argument("--mode", choices=MODES, default="both",
+                    help="publish RGB-D frames, rectified stereo pairs, or both (default)")
     ap.add_argument("--exit-when-parent-dies", action="store_true")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
     ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
@@ -202,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         rig = load_rig(args.rig)
-        model = SimCameraModel(rig, load_robot(rig.perception.robot), load_robot(rig.manipulator.robot))
+        model = SimCameraModel(rig, load_robot(rig.perception.robot), load_robot(rig.manipulator.robot),
+                               args.mode)
         over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
         bus = BusConfig(**{**rig.bus.model_dump(), **over})
         camera = SimCamera(model, bus, args.rate_hz or rig.camera.rate_hz, args.log)

@@ -111,7 +111,8 @@ def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
             for arm in ("manip", "neck"):
                 sims.append(_spawn(["drivers.sim_arm", "--rig", str(rig_path), "--arm", arm,
                                     "--log", str(run / f"{arm}.jsonl")], fs))
-            sims.append(_spawn(["drivers.sim_camera", "--rig", str(rig_path)], fs))
+            mode = "rgbd" if rig.camera.kind == "sim_rgbd" else "stereo"
+            sims.append(_spawn(["drivers.sim_camera", "--rig", str(rig_path), "--mode", mode], fs))
             p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
                         "--rig", str(rig_path), "--run-dir", str(run)], fd)
             _wait_for(p, tmp_path / "deploy.log", "state -> pre_grasp")

@@ -192,8 +192,12 @@ def _read_meta(path: Path) -> dict:
     for key, typ in _META_KEYS.items():
         if not isinstance(meta.get(key), typ):
             raise PerceptionError(f"{path}: key '{key}' missing or not {typ}")
-    if np.array(meta["K"], dtype=object).shape != (3, 3):
-        raise PerceptionError(f"{path}: K must be a 3x3 list, got {meta['K']!r}")
+    try:
+        K = np.array(meta["K"], dtype=np.float64)
+    except (TypeError, ValueError):
+        K = None
+    if K is None or K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise PerceptionError(f"{path}: K must be a 3x3 list of numbers, got {meta['K']!r}")
     return meta
 
 

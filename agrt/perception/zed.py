@@ -300,14 +300,14 @@ class ZedUvcSource(StereoSource):
 
     def _grab_loop(self) -> None:
         while not self._stop.is_set():
+            why = "read() returned no frame"
             try:
                 ok, img = self._cap.read()
             except cv2.error as e:
-                ok, img = False, f"{e}".strip()
+                ok, img, why = False, None, f"read() failed: {e}".strip()
             t_receive_ns = now_ns()
             with self._cond:
                 if not ok or not isinstance(img, np.ndarray):
-                    why = img if isinstance(img, str) else "read() returned no frame"
                     self._failure = (f"camera '{self.camera}' (device {self.device!r}): {why} after "
                                      f"{self._grabbed} frames; disconnected?")
                     self._cond.notify_all()

@@ -116,7 +116,7 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
     code = 1
     try:
         if dry_run:
-            start_simulators(group, rig_file)
+            start_simulators(group, rig_file, rig.camera.kind)
         start_streamer(group, rig_file)
         planner = MotionPlanner(kin, build_scene(rig, kin), rig.planner, rig.task.T_obj_ee.T(),
                                 rig.perception.T_pflange_head.T())

@@ -63,12 +63,16 @@ class ProcessGroup:
                 p.wait()
 
 
-def start_simulators(group: ProcessGroup, rig_path: Path) -> None:
+def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str) -> None:
+    """Simulated arms and camera; the camera renders only what the runtime reads (a stereo
+    pair costs two renders, ~50 ms a frame here)."""
     rig = str(rig_path)
     for arm in ("manip", "neck"):
         group.start(f"sim_{arm}", ["drivers.sim_arm", "--rig", rig, "--arm", arm,
                                    "--log", str(group.run_dir / f"{arm}.jsonl")])
-    group.start("sim_camera", ["drivers.sim_camera", "--rig", rig, "--log", str(group.run_dir / "camera.jsonl")])
+    mode = "rgbd" if camera_kind == "sim_rgbd" else "stereo"
+    group.start("sim_camera", ["drivers.sim_camera", "--rig", rig, "--mode", mode,
+                               "--log", str(group.run_dir / "camera.jsonl")])
 
 
 def start_streamer(group: ProcessGroup, rig_path: Path) -> None:
