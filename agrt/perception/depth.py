@@ -4,7 +4,7 @@ One interface, :class:`DepthEstimator` (``estimate(frame) -> DepthResult``), thr
 
 - ``sgbm`` (:class:`SgbmEstimator`, the default): OpenCV semi-global matching. ``mode="3way"``
   is 2-3x faster than full ``"sgbm"`` at the same accuracy (facts/apis.md §6); ``"hh"`` is the
-  full 8-path variant (slowest, slightly sharper).
+  full two-pass 8-direction variant (slow, memory-heavy).
 - ``bm`` (:class:`BmEstimator`): OpenCV block matching; fast, fewer valid pixels, breaks down at
   large disparity ranges on small images.
 - ``torch`` (:class:`TorchStereoEstimator`): an exported learned network (FoundationStereo in the
@@ -138,9 +138,10 @@ def _ms(t0: float) -> float:
 class _OpenCvEstimator(DepthEstimator):
     """Grey conversion, optional downscale, matching, left-right check, depth.
 
-    Left-right check (``lr_check=True``): this OpenCV build has no ``cv2.ximgproc`` (contrib),
-    so the right-view disparity comes from ``cv2.ximgproc.createRightMatcher`` when present and
-    otherwise from matching the horizontally flipped pair ``(flip(R), flip(L))``, which turns
+    Left-right check (``lr_check=True``): the right-view disparity comes from
+    ``cv2.ximgproc.createRightMatcher`` when OpenCV contrib is installed (opencv-python-headless
+    has no ``cv2.ximgproc``; that path is untested here) and otherwise from matching the
+    horizontally flipped pair ``(flip(R), flip(L))``, which turns
     right-view disparities into left-view ones; flipped back it is ``d_R(u_r)``. It costs a
     second match (~2x time). ``lr_check="internal"`` uses the matcher's own ``disp12MaxDiff``
     check instead (nearly free, slightly weaker); ``False`` disables it. Pixels whose
@@ -198,9 +199,16 @@ class _OpenCvEstimator(DepthEstimator):
             gl = cv2.resize(gl, size, interpolation=cv2.INTER_AREA)
             gr = cv2.resize(gr, size, interpolation=cv2.INTER_AREA)
         timings = {"prepare": _ms(t0)}
-        t1 = time.perf_counter()
-        with self._lock:
-            disp, ok = self._match(gl, gr, self.search_range(frame), timings)
+        nd = self.search_range(frame)
+        if nd >= gl.shape[1]:
+            raise PerceptionError(f"camera '{frame.camera}': disparity search range {nd} px is not narrower than "
+                                  f"the {gl.shape[1]} px wide image; raise min_depth_m or lower downscale")
+        try:
+            with self._lock:
+                disp, ok = self._match(gl, gr, nd, timings)
+        except cv2.error as e:  # e.g. a search range wider than the image
+            raise PerceptionError(f"camera '{frame.camera}' frame {frame.seq}: {self.kind} matching failed on "
+                                  f"{gl.shape[1]}x{gl.shape[0]} with {nd} disparities: {e.err}") from None
         t2 = time.perf_counter()
         if self.downscale > 1:
             disp *= np.float32(w / gl.shape[1])

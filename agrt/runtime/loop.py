@@ -110,16 +110,21 @@ class Runtime:
         await self._sleep_until(int(res.t_ns[-1]) + int(0.3e9))
 
     # -- perception / policy / planning stages -------------------------------------------
-    async def observe(self):
-        """Newest fresh frame -> world cloud at the camera pose of its exposure time."""
+    async def observe(self, exposed_after_ns: int = 0):
+        """Newest fresh frame -> world cloud at the camera pose of its exposure time.
+
+        ``exposed_after_ns``: only frames exposed after this time count. The loop passes the
+        send time of its last chunk: a frame from before it shows the arms still following
+        the previous plan, and a chunk built on it contradicts the one being executed (in a
+        loaded dry run that made consecutive chunks disagree by +-3 cm)."""
         max_age_ns = int(self.rig.camera.max_frame_age_s * 1e9)
         while True:
             self._check_peers()
             frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s)
             age = now_ns() - frame.t_exposure_ns
-            if frame.seq > self._last_frame_seq and age <= max_age_ns:
+            if frame.seq > self._last_frame_seq and age <= max_age_ns and frame.t_exposure_ns > exposed_after_ns:
                 break
-            self.report.skipped["stale_frame"] += 1
+            self.report.skipped["stale_frame" if age > max_age_ns else "frame_before_last_chunk"] += 1
         self._last_frame_seq = frame.seq
         self._n_frames += 1
         self.lat.add("frame_age", age / 1e6)
@@ -291,7 +296,8 @@ class Runtime:
         self._enter(State.MOTION)
         task = self.rig.task
         above, rejections = 0, 0
-        next_obs_ns = 0
+        # The first frame must show the arms at rest after the pre-grasp, not the end of the lift.
+        next_obs_ns, last_sent_ns = 0, now_ns()
         while True:
             await self._sleep_until(next_obs_ns)  # let the current chunk run (receding horizon)
             self._check_peers()
@@ -299,7 +305,7 @@ class Runtime:
                 raise SafetyStop(f"episode exceeded max_duration_s = {task.max_duration_s} s without terminating")
             t_loop = time.perf_counter()
             try:
-                obs = await self.observe()
+                obs = await self.observe(exposed_after_ns=last_sent_ns)
                 out = await self.infer(obs)
             except (PerceptionError, PolicyError) as e:
                 self.report.skipped[type(e).__name__] += 1
@@ -328,7 +334,8 @@ class Runtime:
                 rejections = 0
                 self.command_streamer("resume", "new chunk")
                 self._send(res, "policy", obs.t_obs_ns)
-                next_obs_ns = now_ns() + int(task.replan_period_s * 1e9)
+                last_sent_ns = now_ns()
+                next_obs_ns = last_sent_ns + int(task.replan_period_s * 1e9)
                 self.report.chunks_executed += res.outcome == "execute"
                 self.report.chunks_clipped += res.outcome == "clip"
                 if res.outcome == "clip":
