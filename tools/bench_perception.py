@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agrt.config import load_rig  # noqa: E402
 from agrt.geometry import make_T  # noqa: E402
-from agrt.perception.depth import SgbmEstimator  # noqa: E402
+from agrt.perception.depth import make_depth_estimator  # noqa: E402
 from agrt.perception.stereo import StereoFrame  # noqa: E402
 from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder  # noqa: E402
 from agrt.runtime.assemble import build_arms  # noqa: E402
@@ -62,7 +62,7 @@ def bench(w: int, h: int, n: int) -> dict:
     rig = load_rig("ur5_yam")
     kin = build_arms(rig)
     fr, T_world_cam, T_pflange_cam, q = _pair(rig, kin, w, h)
-    est = SgbmEstimator()
+    est = make_depth_estimator(rig.depth.kind, **rig.depth.params)  # what the runtime uses
     spec = CloudSpec(CROP_MIN, CROP_MAX, VOXEL_M, 8192, 50, 0.05)
     b = WorldCloudBuilder(lambda _q: T_world_cam @ np.linalg.inv(T_pflange_cam), np.eye(4), T_pflange_cam, spec)
     rows = {"depth": [], "backproject": [], "crop+voxel": [], "total": [], "baseline cloud": [], "baseline total": []}

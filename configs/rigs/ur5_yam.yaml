@@ -20,7 +20,8 @@ perception:
   q_calib_rad: [0.056, 0.875, 0.705, -0.744, 0.173, -0.107]
 camera:
   name: head
-  kind: sim_rgbd
+  kind: stereo            # stereo pair -> depth estimator (sim_rgbd: simulator depth shortcut)
+  baseline_m: 0.063       # ZED Mini
   width_px: 672
   height_px: 376
   fx_px: 360.0
@@ -29,6 +30,11 @@ camera:
   cy_px: 188.0
   rate_hz: 10.0
   latency_s: 0.0
+depth:
+  kind: sgbm
+  # 3-way SGBM with OpenCV's internal left-right check: as accurate as the explicit check at
+  # about half the cost (tools/bench_depth.py).
+  params: {mode: 3way, lr_check: internal, min_depth_m: 0.25, max_depth_m: 1.5}
 spheres:
   radius_m: 0.02
   colour_rgb: [1.0, 0.45, 0.0]
