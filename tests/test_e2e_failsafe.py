@@ -3,6 +3,7 @@ arm and ends the runtime with a clear error; a dead runtime brings the arms to r
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -42,8 +43,11 @@ def test_bad_policy_moves_nothing(tmp_path, variant, needle):
     assert r.returncode == 1, out[-3000:]
     assert "episode aborted" in out and needle in out, out[-3000:]
     assert "preflight" in out
-    for role in ("manip", "neck"):
-        assert _motion_range(run, role) < 1e-9, f"{role} moved"
+    # Nothing the policy asked for moved: the manipulator stood still; the neck only went to
+    # the calibration pose and home, before the policy was consulted.
+    assert _motion_range(run, "manip") < 1e-9, "manipulator moved"
+    report = json.loads((run / "report.json").read_text())
+    assert {c["kind"] for c in report["chunks"]} <= {"calibration_pose", "home"}
 
 
 def _spawn(args, log):

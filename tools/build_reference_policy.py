@@ -24,7 +24,7 @@ Variants for fail-closed tests:
   scene, so the load-time warm-up passes and the per-chunk check has to catch it);
 - ``--unreachable``: goal (0.65, 0.45, 0.55), approached at 1 m/s: inside the generous crop box /
   workspace but out of any arm's reach, so IK must reject the first chunk;
-- ``--colliding``: goal (0.15, -0.10, -0.10), below the table top, approached at 1 m/s; the crop box min z is extended
+- ``--colliding``: goal (0.15, -0.10, -0.10), below the table top, approached at 0.3 m/s; the crop box min z is extended
   to -0.20 m so the output passes the workspace check and the collision check must reject it.
 
 Usage: ``python tools/build_reference_policy.py --out book.pt [--format pt|pt2] [--nan]``.
@@ -155,10 +155,10 @@ def build_reference_module(variant: str = "book") -> ReferencePolicy:
     if variant not in ("book", "nan", "unreachable", "colliding"):
         raise ValueError(f"unknown variant {variant!r}")
     goal = GOALS_WORLD_M.get(variant, GOALS_WORLD_M["book"])
-    # The unreachable and colliding variants head for their goals at 1 m/s so that the very
-    # first chunk already asks for the bad pose (the preflight must refuse it before anything
-    # moves).
-    speed = 1.0 if variant in ("unreachable", "colliding") else SPEED_M_S
+    # The unreachable (1 m/s) and colliding (0.3 m/s, within the joint speed limits) variants
+    # reach their goals inside the very first chunk, so the preflight must refuse them before
+    # the policy moves anything.
+    speed = {"unreachable": 1.0, "colliding": 0.3}.get(variant, SPEED_M_S)
     return ReferencePolicy(goal_world_m=goal, nan_when_visible=variant == "nan", speed_m_s=speed).eval()
 
 
