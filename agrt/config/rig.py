@@ -142,7 +142,9 @@ class TaskConfig(StrictModel):
 
 class StreamerConfig(StrictModel):
     rate_hz: float = Field(default=500.0, ge=50, le=2000)
-    setpoint_deadline_s: float = Field(default=0.02, gt=0, le=0.5)
+    # A setpoint is never applied later than this after it was generated. 50 ms: a loaded 2-core
+    # machine delays zenoh deliveries by 20+ ms at times (they then expired and the arm stopped).
+    setpoint_deadline_s: float = Field(default=0.05, gt=0, le=0.5)
     spin_s: float = Field(default=0.0004, ge=0, le=0.005)
     realtime_priority: int = Field(default=50, ge=0, le=99)  # 0 = do not ask for SCHED_FIFO
     runtime_timeout_s: float = Field(default=0.3, gt=0, le=5)

@@ -28,7 +28,7 @@ camera:
   fy_px: 360.0
   cx_px: 336.0
   cy_px: 188.0
-  rate_hz: 10.0
+  rate_hz: 5.0             # frames processed per second (the runtime observes every 0.4 s)
   latency_s: 0.0
 depth:
   kind: sgbm

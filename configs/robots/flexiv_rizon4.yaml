@@ -30,7 +30,9 @@ home_rad: [-0.2555, -0.0901, 0.4987, 2.2102, -0.0570, 0.7178, 0.2790]
 # 0.145 m to the pad centre (box envelope ends at 0.170 m; see the URDF header).
 tcp: {xyz_m: [0.0, 0.0, 0.155], rpy_rad: [0.0, 0.0, 0.0]}
 gripper: {kind: flexiv, open_width_m: 0.085, max_speed_m_s: 0.1}
-driver: {kind: sim, params: {}}
+# The simulator shares two cores with the runtime, camera and streamer in a dry run: it may
+# sample a setpoint up to 60 ms after its time before it stops (hardware drivers: 30 ms).
+driver: {kind: sim, params: {extrapolate_max_s: 0.06}}
 native_rate_hz: 100
 collision:
   padding_m: 0.01

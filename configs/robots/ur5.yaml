@@ -30,7 +30,9 @@ home_rad: [-0.2764, -1.8133, 1.8068, -1.5643, -1.5708, -0.2764]
 # opening, robots.md §4) = 0.152 m along tool0 z.
 tcp: {xyz_m: [0.0, 0.0, 0.152], rpy_rad: [0.0, 0.0, 0.0]}
 gripper: {kind: robotiq_2f85, open_width_m: 0.085, max_speed_m_s: 0.15}
-driver: {kind: sim, params: {}}
+# The simulator shares two cores with the runtime, camera and streamer in a dry run: it may
+# sample a setpoint up to 60 ms after its time before it stops (hardware drivers: 30 ms).
+driver: {kind: sim, params: {extrapolate_max_s: 0.06}}
 native_rate_hz: 500
 collision:
   padding_m: 0.01

@@ -28,7 +28,9 @@ home_rad: [-0.0682, 1.2314, 0.5208, -0.0805, -0.1068, -0.1074]
 # T_pflange_head @ T_head_cam); the TCP stays at the flange.
 tcp: {xyz_m: [0.0, 0.0, 0.0], rpy_rad: [0.0, 0.0, 0.0]}
 gripper: {kind: none}
-driver: {kind: sim, params: {}}
+# The simulator shares two cores with the runtime, camera and streamer in a dry run: it may
+# sample a setpoint up to 60 ms after its time before it stops (hardware drivers: 30 ms).
+driver: {kind: sim, params: {extrapolate_max_s: 0.06}}
 native_rate_hz: 250
 collision:
   padding_m: 0.01
