@@ -13,10 +13,20 @@ from agrt.config.load import REPO_ROOT
 sys.path.insert(0, str(REPO_ROOT / "tools"))
 
 
-def rig_copy(tmp: Path, robot: str, base_port: int, rig_id: str, **overrides) -> Path:
-    """configs/rigs/<robot>_yam.yaml with its own bus ports (tests may run beside a demo)."""
+def rig_copy(tmp: Path, robot: str, base_port: int, rig_id: str, half_res: bool = False, **overrides) -> Path:
+    """configs/rigs/<robot>_yam.yaml with its own bus ports (tests may run beside a demo).
+
+    ``half_res``: the camera at 336x188 (same field of view), for experiments on slow machines.
+    Off by default: the reference policy then sees too few object points (it falls back to the
+    highest points and its chunks are rejected)."""
     d = yaml.safe_load((REPO_ROOT / "configs" / "rigs" / f"{robot}_yam.yaml").read_text())
     d["bus"].update(rig_id=rig_id, base_port=base_port)
+    if half_res:
+        cam = d["camera"]
+        for k in ("width_px", "height_px"):
+            cam[k] = cam[k] // 2
+        for k in ("fx_px", "fy_px", "cx_px", "cy_px"):
+            cam[k] = cam[k] / 2
     for path, value in overrides.items():
         node = d
         keys = path.split(".")

@@ -32,8 +32,9 @@ class FrameData:
 
 class FrameInput(abc.ABC):
     @abc.abstractmethod
-    def read(self, timeout_s: float) -> FrameData:
-        """Newest frame with depth; PerceptionError with the reason on timeout or bad data."""
+    def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
+        """Newest frame exposed after ``exposed_after_ns`` with depth; PerceptionError with the
+        reason on timeout or bad data. Older frames are dropped before any depth is computed."""
 
     def close(self) -> None:  # noqa: B027 - optional
         pass
@@ -57,14 +58,18 @@ class RgbdBusInput(FrameInput):
                 pass
             self._q.put_nowait(f)
 
-    def read(self, timeout_s: float) -> FrameData:
-        try:
-            f = self._q.get(timeout=timeout_s)
-        except queue.Empty:
-            raise PerceptionError(f"no frame from camera '{self.camera}' for {timeout_s:.2f} s "
-                                  "(camera disconnected or stalled)") from None
-        while not self._q.empty():
-            f = self._q.get_nowait()
+    def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                f = self._q.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                raise PerceptionError(f"no frame from camera '{self.camera}' for {timeout_s:.2f} s "
+                                      "(camera disconnected or stalled)") from None
+            while not self._q.empty():
+                f = self._q.get_nowait()
+            if f.t_exposure_ns > exposed_after_ns:
+                break
         return FrameData(f.camera, f.seq, f.t_exposure_ns, f.rgb, f.depth_m, f.K,
                          stats={"valid_ratio": float(np.count_nonzero(f.depth_m)) / f.depth_m.size})
 
@@ -76,9 +81,13 @@ class StereoDepthInput(FrameInput):
         self.source = source
         self.estimator = estimator
 
-    def read(self, timeout_s: float) -> FrameData:
+    def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
         t0 = time.perf_counter()
-        fr = self.source.read(timeout_s).validate()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            fr = self.source.read(max(0.0, deadline - time.monotonic())).validate()
+            if fr.t_exposure_ns > exposed_after_ns:
+                break
         t1 = time.perf_counter()
         d = self.estimator.estimate(fr)
         t2 = time.perf_counter()

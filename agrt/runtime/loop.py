@@ -120,7 +120,8 @@ class Runtime:
         max_age_ns = int(self.rig.camera.max_frame_age_s * 1e9)
         while True:
             self._check_peers()
-            frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s)
+            oldest_ns = max(exposed_after_ns, now_ns() - max_age_ns)  # no depth work on old frames
+            frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s, oldest_ns)
             age = now_ns() - frame.t_exposure_ns
             if frame.seq > self._last_frame_seq and age <= max_age_ns and frame.t_exposure_ns > exposed_after_ns:
                 break
