@@ -117,7 +117,14 @@ def test_loopback_delivery_and_decode_errors_counted(bus_cfg):
             pub.put(_setpoint().encode())
             ev.wait(0.05)
         assert got and got[0].seq == 3
+        # The link is up now: garbage must be counted and must not stop later deliveries.
+        n = len(got)
+        while (a.decode_errors < 1 or len(got) <= n) and time.time() < deadline + 5:
+            pub.put(b"not msgpack at all")
+            pub.put(_setpoint().encode())
+            time.sleep(0.02)
         assert a.decode_errors >= 1 and "not valid msgpack" in a.last_decode_error
+        assert len(got) > n
 
 
 def test_query_and_liveliness(bus_cfg):
