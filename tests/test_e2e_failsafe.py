@@ -159,3 +159,25 @@ def test_ctrl_c_stops_motion_and_exits_130(tmp_path):
     assert rc == 130 and "episode interrupted" in out, out[-3000:]
     manip = load_sim_log(run / "manip.jsonl")
     _rest_after(manip, t_int, load_robot("ur5"), settle_s=1.5)
+
+
+def test_camera_that_disconnects_mid_run_stops_motion_with_the_reason(tmp_path):
+    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "cam_lost")
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(tmp_path / "deploy.log", "wb") as f:
+        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
+                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
+        try:
+            _wait_for(p, tmp_path / "deploy.log", "state -> motion")
+            pid = int(subprocess.check_output(["pgrep", "-f", f"drivers.sim_camera --rig {rig_path}"]).split()[0])
+            t_kill = time.time_ns()
+            os.kill(pid, signal.SIGKILL)
+            rc = p.wait(60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    out = (tmp_path / "deploy.log").read_text()
+    assert rc == 1 and "no frame from camera" in out and "episode aborted" in out, out[-3000:]
+    manip = load_sim_log(run / "manip.jsonl")
+    _rest_after(manip, t_kill, load_robot("ur5"), settle_s=3.0)
