@@ -44,6 +44,10 @@ class PerceptionArm(ArmPlacement):
     # Neck configuration that shows all three spheres, used for the first-frame calibration
     # (the home pose looks past them). None: calibrate wherever the neck is.
     q_calib_rad: list[float] | None = None
+    # Drop cloud points inside the arms' collision shapes (inflated by the margin) at exposure
+    # time; the grasped object is kept.
+    remove_robot_points: bool = True
+    robot_point_margin_m: float = Field(default=0.01, ge=0.0, le=0.1)
 
 
 class CameraConfig(StrictModel):

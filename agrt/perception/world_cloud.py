@@ -58,7 +58,9 @@ class WorldCloudBuilder:
         return self._grid
 
     def build(self, t_obs_ns: int, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
-              q_neck_rad: np.ndarray) -> Observation:
+              q_neck_rad: np.ndarray, point_filter=None) -> Observation:
+        """``point_filter(points_world (N, 3)) -> keep (N,)``: e.g. removal of points on the
+        robots at the exposure time (agrt.perception.robot_filter)."""
         t0 = time.perf_counter()
         T_world_pflange = self.fk_neck(q_neck_rad)
         T_world_cam = T_world_pflange @ self.T_pflange_cam
@@ -72,6 +74,9 @@ class WorldCloudBuilder:
             )
         pw, cw = to_world_and_crop(pts_c, cols, T_world_cam, self.spec.crop_min_m, self.spec.crop_max_m)
         n_crop = len(pw)
+        if point_filter is not None and n_crop:
+            keep = point_filter(pw)
+            pw, cw = pw[keep], cw[keep]
         pv, cv = voxel_downsample(pw, cw, self.spec.voxel_size_m)
         pv, cv = subsample(pv, cv, self.spec.max_points, seed=t_obs_ns % (2**32))
         t2 = time.perf_counter()
@@ -81,7 +86,8 @@ class WorldCloudBuilder:
                 f">= {self.spec.min_points}"
             )
         points = np.concatenate([pv, cv], axis=1).astype(np.float32)
-        stats = {"valid_ratio": valid_ratio, "n_crop": float(n_crop), "n_points": float(len(points)),
+        stats = {"valid_ratio": valid_ratio, "n_crop": float(n_crop), "n_robot_removed": float(n_crop - len(pw)),
+                 "n_points": float(len(points)),
                  "backproject_ms": (t1 - t0) * 1e3, "crop_voxel_ms": (t2 - t1) * 1e3}
         return Observation(t_obs_ns, points, T_world_cam, T_world_pflange @ self.T_pflange_head,
                            np.asarray(q_neck_rad, float), stats)

@@ -76,6 +76,14 @@ def make_calibrator(rig, kin, run_dir: Path | None = None):
     return RuntimeCalibrator(rig, kin[NECK], run_dir)
 
 
+def make_robot_filter(rig, kin):
+    if not rig.perception.remove_robot_points:
+        return None
+    from agrt.perception.robot_filter import RobotPointFilter
+
+    return RobotPointFilter(kin, rig.perception.robot_point_margin_m)
+
+
 def _builder(rig, kin, meta) -> WorldCloudBuilder:
     o = meta.observation
     spec = CloudSpec(np.asarray(o.crop_min_m, np.float32), np.asarray(o.crop_max_m, np.float32),
@@ -125,7 +133,7 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
             peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s)
             frames = make_frame_input(rig, bus)
             rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold,
-                         frames, say, make_calibrator(rig, kin, run_dir))
+                         frames, say, make_calibrator(rig, kin, run_dir), make_robot_filter(rig, kin))
             try:
                 asyncio.run(_run_episode(rt))
                 report.outcome, report.reason, code = "terminated", "termination flag", 0

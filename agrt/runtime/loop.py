@@ -15,7 +15,7 @@ import numpy as np
 from agrt.bus.messages import JointPlanMsg, RuntimeStatus, StreamerCommand
 from agrt.clock import now_ns
 from agrt.errors import AgrtError, PerceptionError, PlanningError, PolicyError, SafetyStop
-from agrt.geometry import T_to_pose9, rotation_angle
+from agrt.geometry import T_to_pose9, inv_T, rotation_angle
 from agrt.perception.world_cloud import QualityGateError
 from agrt.planning.planner import MANIP, NECK, PlanResult
 from agrt.policy.interface import validate_output
@@ -31,10 +31,12 @@ HEAD_SPEED_WINDOW_NS = 10_000_000  # camera speed over the 10 ms before exposure
 
 class Runtime:
     def __init__(self, rig, policy, planner, builder, bus, peers, report: EpisodeReport,
-                 termination_threshold: float, frames, say=print, calibrator=None):
+                 termination_threshold: float, frames, say=print, calibrator=None, robot_filter=None):
         self.rig, self.policy, self.planner, self.builder = rig, policy, planner, builder
         self.frames = frames  # a FrameInput: colour + depth at an exposure time
         self.calibrator = calibrator  # first-frame world calibration + drift re-check, or None
+        self.robot_filter = robot_filter  # RobotPointFilter or None
+        self._grasped = False
         self.bus, self.peers, self.report, self.say = bus, peers, report, say
         self.meta = policy.metadata
         self.threshold = termination_threshold
@@ -138,10 +140,23 @@ class Runtime:
         if self.calibrator is not None and frame.stereo is not None:
             await asyncio.to_thread(self.calibrator.recheck, frame, q_neck, self._n_frames)
         t0 = time.perf_counter()
-        obs = await asyncio.to_thread(self.builder.build, t_exp, frame.rgb, frame.depth_m, frame.K, q_neck)
+        obs = await asyncio.to_thread(self.builder.build, t_exp, frame.rgb, frame.depth_m, frame.K, q_neck,
+                                      self._point_filter(t_exp, q_neck))
         self.lat.add("cloud", (time.perf_counter() - t0) * 1e3)
         self.lat.add("perception", frame.stats.get("depth_ms", 0.0) + (time.perf_counter() - t0) * 1e3)
         return obs
+
+    def _point_filter(self, t_exp: int, q_neck: np.ndarray):
+        """Removal of points on the arms as they were at the exposure; the grasped object stays."""
+        if self.robot_filter is None:
+            return None
+        q = {MANIP: self.peers.history[MANIP].at(t_exp), NECK: q_neck}
+        keep_boxes = []
+        if self._grasped:
+            task = self.rig.task
+            T_world_obj = self.planner.kin[MANIP].fk_ee(q[MANIP]) @ inv_T(task.T_obj_ee.T())
+            keep_boxes.append((T_world_obj, tuple(task.object_size_m)))
+        return lambda pts: self.robot_filter.keep_mask(pts, q, keep_boxes)
 
     def _gate_head_speed(self, t_exp: int) -> None:
         """Skip frames exposed while the camera moved fast (motion blur, pose uncertainty):
@@ -292,6 +307,7 @@ class Runtime:
         self._enter(State.PRE_GRASP)
         await self._execute(segments.rebase(self._start()), "pre_grasp")
         self.planner.attach_grasped(self.rig.task)
+        self._grasped = True
 
     async def _motion(self, t_start: float) -> None:
         self._enter(State.MOTION)
