@@ -99,3 +99,20 @@ def test_quality_gates_skip_with_a_reason():
         b.build(0, rgb, far, K, np.array([0.0]))
     with pytest.raises(PerceptionError, match="does not match depth"):
         b.build(0, rgb, np.zeros((H, W - 1), np.float32), K, np.array([0.0]))
+
+
+def test_fusion_merges_recent_frames_and_forgets_old_ones():
+    spec = CloudSpec(np.array([-0.3, -1, -0.01], np.float32), np.array([0.6, 1, 0.5], np.float32), 0.005, 100000,
+                     10, fuse_frames=3, fuse_max_age_s=1.0)
+    T_pflange_cam = make_T(rot_x(np.radians(-135)), [0, 0, 0])
+    b = WorldCloudBuilder(lambda q: make_T(np.eye(3), [q[0], -0.3, 0.4]), np.eye(4), T_pflange_cam, spec)
+    T_world_cam = make_T(rot_x(np.radians(-135)), [0.0, -0.3, 0.4])
+    depth, _ = _plane_depth(T_world_cam, z_world=0.02)
+    rgb = np.full((H, W, 3), 200, np.uint8)
+    one = b.build(0, rgb, depth, K, np.array([0.0]))
+    two = b.build(100_000_000, rgb, depth, K, np.array([0.3]))  # the camera moved 0.3 m in x
+    assert two.stats["n_fused_frames"] == 2
+    # The second view overlaps the first only in part: the fused cloud covers more voxels.
+    assert len(two.points) > 1.05 * len(one.points)
+    late = b.build(5_000_000_000, rgb, depth, K, np.array([0.3]))  # 5 s later: only itself
+    assert len(late.points) < len(two.points) and late.stats["n_fused_frames"] == 1

@@ -48,6 +48,9 @@ class PerceptionArm(ArmPlacement):
     # time; the grasped object is kept.
     remove_robot_points: bool = True
     robot_point_margin_m: float = Field(default=0.01, ge=0.0, le=0.1)
+    # Merge the world clouds of the last K frames (all in world: the camera pose of each frame
+    # is known). 1 = off; a carried object smears over K frames, so the default task keeps 1.
+    fuse_frames: int = Field(default=1, ge=1, le=30)
 
 
 class CameraConfig(StrictModel):

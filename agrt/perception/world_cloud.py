@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +22,8 @@ class CloudSpec:
     max_points: int
     min_points: int
     min_valid_ratio: float = 0.05  # depth quality gate: fraction of pixels with depth
+    fuse_frames: int = 1  # world clouds of the last K frames are merged before voxelisation
+    fuse_max_age_s: float = 1.0  # older frames never enter a fused cloud
 
 
 @dataclass
@@ -50,6 +53,19 @@ class WorldCloudBuilder:
         self.z_min_m, self.z_max_m = z_min_m, z_max_m
         self._grid: PixelGrid | None = None
         self._grid_key: tuple | None = None
+        self._recent: deque = deque(maxlen=max(1, spec.fuse_frames))  # (t_ns, points, colours)
+
+    def _fuse(self, t_ns: int, pw: np.ndarray, cw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Merge with the last ``fuse_frames - 1`` frames' world points (all in world, so no
+        re-registration); frames older than ``fuse_max_age_s`` are dropped."""
+        self._n_fused = 1
+        if self.spec.fuse_frames <= 1:
+            return pw, cw
+        self._recent.append((t_ns, pw, cw))
+        oldest = t_ns - int(self.spec.fuse_max_age_s * 1e9)
+        parts = [(p, c) for t, p, c in self._recent if t >= oldest]
+        self._n_fused = len(parts)
+        return np.concatenate([p for p, _ in parts]), np.concatenate([c for _, c in parts])
 
     def _grid_for(self, K: np.ndarray, w: int, h: int) -> PixelGrid:
         key = (w, h, *np.round(K.ravel(), 6))
@@ -77,6 +93,8 @@ class WorldCloudBuilder:
         if point_filter is not None and n_crop:
             keep = point_filter(pw)
             pw, cw = pw[keep], cw[keep]
+        n_kept = len(pw)
+        pw, cw = self._fuse(t_obs_ns, pw, cw)
         pv, cv = voxel_downsample(pw, cw, self.spec.voxel_size_m)
         pv, cv = subsample(pv, cv, self.spec.max_points, seed=t_obs_ns % (2**32))
         t2 = time.perf_counter()
@@ -86,7 +104,8 @@ class WorldCloudBuilder:
                 f">= {self.spec.min_points}"
             )
         points = np.concatenate([pv, cv], axis=1).astype(np.float32)
-        stats = {"valid_ratio": valid_ratio, "n_crop": float(n_crop), "n_robot_removed": float(n_crop - len(pw)),
+        stats = {"valid_ratio": valid_ratio, "n_crop": float(n_crop), "n_robot_removed": float(n_crop - n_kept),
+                 "n_fused_frames": float(self._n_fused),
                  "n_points": float(len(points)),
                  "backproject_ms": (t1 - t0) * 1e3, "crop_voxel_ms": (t2 - t1) * 1e3}
         return Observation(t_obs_ns, points, T_world_cam, T_world_pflange @ self.T_pflange_head,

@@ -87,7 +87,8 @@ def make_robot_filter(rig, kin):
 def _builder(rig, kin, meta) -> WorldCloudBuilder:
     o = meta.observation
     spec = CloudSpec(np.asarray(o.crop_min_m, np.float32), np.asarray(o.crop_max_m, np.float32),
-                     o.voxel_size_m, o.max_points, o.min_points, rig.gates.min_valid_ratio)
+                     o.voxel_size_m, o.max_points, o.min_points, rig.gates.min_valid_ratio,
+                     fuse_frames=rig.perception.fuse_frames)
     return WorldCloudBuilder(kin[NECK].fk, rig.perception.T_pflange_head.T(), rig.perception.T_head_cam.T(), spec,
                              rig.camera.depth_min_m, rig.camera.depth_max_m)
 
