@@ -66,6 +66,35 @@ def _wait_for(proc, path, text, timeout_s=90.0):
     raise AssertionError(f"'{text}' not seen in {path}:\n{path.read_text()[-3000:]}")
 
 
+def _dry_run_and_interrupt(tmp_path, rig_id: str, wait_for: str, settle_before_s: float, interrupt):
+    """Start a dry run, wait for ``wait_for`` in its output (+ ``settle_before_s``), call
+    ``interrupt(process, rig_path)``; returns (exit code, output, run dir, interrupt time)."""
+    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), rig_id)
+    run = tmp_path / "run"
+    run.mkdir()
+    log = tmp_path / "deploy.log"
+    with open(log, "wb") as f:
+        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
+                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
+        try:
+            _wait_for(p, log, wait_for)
+            time.sleep(settle_before_s)
+            t_ns = time.time_ns()
+            interrupt(p, rig_path)
+            rc = p.wait(60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    return rc, log.read_text(), run, t_ns
+
+
+def _kill_child(pattern: str):
+    def kill(_p, rig_path):
+        pid = int(subprocess.check_output(["pgrep", "-f", pattern.format(rig=rig_path)]).split()[0])
+        os.kill(pid, signal.SIGKILL)
+    return kill
+
+
 def _rest_after(log, t_ns, robot, settle_s):
     """The arm is at rest within settle_s of t_ns and stayed within its acceleration limit."""
     sel = log["t_ns"] > t_ns
@@ -81,26 +110,10 @@ def _rest_after(log, t_ns, robot, settle_s):
 
 
 def test_killing_a_driver_stops_the_other_arm(tmp_path):
-    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "kill_driver")
-    run = tmp_path / "run"
-    run.mkdir()
-    with open(tmp_path / "deploy.log", "wb") as f:
-        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
-                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
-        try:
-            _wait_for(p, tmp_path / "deploy.log", "state -> pre_grasp")
-            time.sleep(1.0)  # the manipulator is moving now
-            pid = int(subprocess.check_output(["pgrep", "-f", f"drivers.sim_arm --rig {rig_path} --arm neck"]).split()[0])
-            t_kill = time.time_ns()
-            os.kill(pid, signal.SIGKILL)
-            rc = p.wait(60)
-        finally:
-            if p.poll() is None:
-                p.kill()
-    out = (tmp_path / "deploy.log").read_text()
+    rc, out, run, t_kill = _dry_run_and_interrupt(tmp_path, "kill_driver", "state -> pre_grasp", 1.0,
+                                                  _kill_child("drivers.sim_arm --rig {rig} --arm neck"))
     assert rc == 1 and "neck process disappeared" in out, out[-3000:]
-    manip = load_sim_log(run / "manip.jsonl")
-    _rest_after(manip, t_kill, load_robot("ur5"), settle_s=1.5)
+    _rest_after(load_sim_log(run / "manip.jsonl"), t_kill, load_robot("ur5"), settle_s=1.5)
 
 
 def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
@@ -140,44 +153,14 @@ def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
 
 
 def test_ctrl_c_stops_motion_and_exits_130(tmp_path):
-    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "ctrl_c")
-    run = tmp_path / "run"
-    run.mkdir()
-    with open(tmp_path / "deploy.log", "wb") as f:
-        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
-                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
-        try:
-            _wait_for(p, tmp_path / "deploy.log", "state -> pre_grasp")
-            time.sleep(1.0)
-            t_int = time.time_ns()
-            p.send_signal(signal.SIGINT)
-            rc = p.wait(60)
-        finally:
-            if p.poll() is None:
-                p.kill()
-    out = (tmp_path / "deploy.log").read_text()
+    rc, out, run, t_int = _dry_run_and_interrupt(tmp_path, "ctrl_c", "state -> pre_grasp", 1.0,
+                                                 lambda p, _rig: p.send_signal(signal.SIGINT))
     assert rc == 130 and "episode interrupted" in out, out[-3000:]
-    manip = load_sim_log(run / "manip.jsonl")
-    _rest_after(manip, t_int, load_robot("ur5"), settle_s=1.5)
+    _rest_after(load_sim_log(run / "manip.jsonl"), t_int, load_robot("ur5"), settle_s=1.5)
 
 
 def test_camera_that_disconnects_mid_run_stops_motion_with_the_reason(tmp_path):
-    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), "cam_lost")
-    run = tmp_path / "run"
-    run.mkdir()
-    with open(tmp_path / "deploy.log", "wb") as f:
-        p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
-                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
-        try:
-            _wait_for(p, tmp_path / "deploy.log", "state -> motion")
-            pid = int(subprocess.check_output(["pgrep", "-f", f"drivers.sim_camera --rig {rig_path}"]).split()[0])
-            t_kill = time.time_ns()
-            os.kill(pid, signal.SIGKILL)
-            rc = p.wait(60)
-        finally:
-            if p.poll() is None:
-                p.kill()
-    out = (tmp_path / "deploy.log").read_text()
+    rc, out, run, t_kill = _dry_run_and_interrupt(tmp_path, "cam_lost", "state -> motion", 0.0,
+                                                  _kill_child("drivers.sim_camera --rig {rig}"))
     assert rc == 1 and "no frame from camera" in out and "episode aborted" in out, out[-3000:]
-    manip = load_sim_log(run / "manip.jsonl")
-    _rest_after(manip, t_kill, load_robot("ur5"), settle_s=3.0)
+    _rest_after(load_sim_log(run / "manip.jsonl"), t_kill, load_robot("ur5"), settle_s=3.0)

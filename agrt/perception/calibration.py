@@ -19,13 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field
 
 from agrt.config.calibration import CalibrationConfig  # re-exported: rig key ``calibration``
 from agrt.config.rig import SphereConfig
 from agrt.errors import PerceptionError
 from agrt.geometry import inv_T, is_rigid, make_T, pose_error, rotation_angle, transform_points
-from agrt.perception.segmentation import Blob, BlobLimits, ColourSegmenter, SphereSegmenter
+from agrt.perception.segmentation import Blob, SphereSegmenter
 from agrt.perception.stereo import StereoFrame
 
 FORMAT = "agrt.world_calibration"
