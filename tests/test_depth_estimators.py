@@ -279,7 +279,7 @@ def _meta_dict(**changes) -> dict:
 @pytest.mark.parametrize("raw, words", [
     ("{not json", "is not valid JSON"),
     (json.dumps(_meta_dict(format_version=7)), "'format_version' is 7"),
-    (json.dumps({k: v for k, v in _meta_dict().items() if k != "output"}), "'output': Field required"),
+    (json.dumps({k: v for k, v in _meta_dict().items() if k != "output"}), "key 'output': required key is missing"),
     (json.dumps(_meta_dict(output={"max_disparity_px": -1})), "'output.max_disparity_px'"),
     (json.dumps(_meta_dict(input={"height_px": 100})), "both set"),
     (json.dumps(_meta_dict(task="segmentation")), "'task'"),

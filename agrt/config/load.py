@@ -42,15 +42,17 @@ class Pose(StrictModel):
         return T
 
 
-def _format_validation_error(path: Path, err: ValidationError, data) -> str:
-    lines = [f"{path}: invalid configuration ({err.error_count()} problem(s))"]
+def format_validation_error(header: str, err: ValidationError) -> str:
+    """``header (n problem(s))`` then one line per problem: the key, what is wrong, the value
+    given. Shared by config files, policy metadata and stereo-model metadata."""
+    lines = [f"{header} ({err.error_count()} problem(s))"]
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"]) or "<root>"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key (not allowed here; check spelling)"
-        value = e.get("input")
-        value_s = repr(value)
+        if e["type"] == "missing":
+            lines.append(f"  - key '{key}': required key is missing")
+            continue
+        msg = "unknown key (not allowed here; check spelling)" if e["type"] == "extra_forbidden" else e["msg"]
+        value_s = repr(e.get("input"))
         if len(value_s) > 80:
             value_s = value_s[:77] + "..."
         lines.append(f"  - key '{key}': {msg}; got {value_s}")
@@ -71,7 +73,7 @@ def load_yaml_model(path: str | Path, model: type[M]) -> M:
     try:
         obj = model.model_validate(data, context={"config_dir": path.parent})
     except ValidationError as e:
-        raise ConfigError(_format_validation_error(path, e, data)) from None
+        raise ConfigError(format_validation_error(f"{path}: invalid configuration", e)) from None
     if hasattr(obj, "_source"):
         obj._source = path
     return obj

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from pydantic import Field, ValidationError, model_validator
 
-from agrt.config.load import StrictModel
+from agrt.config.load import StrictModel, format_validation_error
 from agrt.errors import ConfigError, PerceptionError, PolicyError
 from agrt.perception.stereo import StereoFrame
 from agrt.policy.loader import _check_pt2_pickle_free, _load_program, _serialize, resolve_device
@@ -386,8 +386,8 @@ def parse_stereo_metadata(raw: bytes | str, source: str) -> StereoModelMetadata:
     try:
         return StereoModelMetadata.model_validate(data)
     except ValidationError as e:
-        problems = "; ".join(f"'{'.'.join(map(str, x['loc'])) or '<root>'}': {x['msg']}" for x in e.errors())
-        raise PerceptionError(f"{source}: invalid stereo metadata '{STEREO_META_ENTRY}': {problems}") from None
+        raise PerceptionError(format_validation_error(
+            f"{source}: invalid stereo metadata '{STEREO_META_ENTRY}'", e)) from None
 
 
 def _archive_kind(source: str, rel: set[str]) -> str:

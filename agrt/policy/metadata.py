@@ -28,7 +28,7 @@ from typing import Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from agrt.config.load import StrictModel
+from agrt.config.load import StrictModel, format_validation_error
 from agrt.errors import PolicyError
 
 METADATA_ENTRY = "agrt_meta.json"
@@ -135,24 +135,6 @@ class PolicyMetadata(StrictModel):
         return json.dumps(self.model_dump(mode="json"), indent=2, sort_keys=True)
 
 
-def _format_errors(source: str, err: ValidationError) -> str:
-    lines = [
-        f"{source}: invalid policy metadata '{METADATA_ENTRY}' ({err.error_count()} problem(s))"
-    ]
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<root>"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key (not allowed here; check spelling)"
-        elif e["type"] == "missing":
-            lines.append(f"  - key '{key}': required key is missing")
-            continue
-        value_s = repr(e.get("input"))
-        value_s = value_s if len(value_s) <= 80 else value_s[:77] + "..."
-        lines.append(f"  - key '{key}': {msg}; got {value_s}")
-    return "\n".join(lines)
-
-
 def parse_metadata(raw: bytes | str, source: str) -> PolicyMetadata:
     """Parse and validate the JSON metadata of the policy file ``source`` (named in errors)."""
     try:
@@ -173,7 +155,7 @@ def parse_metadata(raw: bytes | str, source: str) -> PolicyMetadata:
     try:
         return PolicyMetadata.model_validate(data)
     except ValidationError as e:
-        raise PolicyError(_format_errors(source, e)) from None
+        raise PolicyError(format_validation_error(f"{source}: invalid policy metadata '{METADATA_ENTRY}'", e)) from None
 
 
 # ---------------------------------------------------------------- the archive that carries it
