@@ -46,7 +46,7 @@ from pydantic import Field, ValidationError, model_validator
 from agrt.config.load import StrictModel, format_validation_error
 from agrt.errors import ConfigError, PerceptionError, PolicyError
 from agrt.perception.stereo import StereoFrame
-from agrt.policy.loader import _check_pt2_pickle_free, _load_program, _serialize, resolve_device
+from agrt.policy.loader import check_pt2_pickle_free, load_program, serialize_program, resolve_device
 from agrt.policy.metadata import METADATA_ENTRY, content_hash_of, open_archive
 
 DISPARITY_SCALE = 16  # OpenCV matchers return int16 disparity x 16
@@ -421,7 +421,7 @@ def inspect_stereo_model(path: str | Path) -> tuple[str, StereoModelMetadata]:
         meta = parse_stereo_metadata(zf.read(f"{top}/extra/{STEREO_META_ENTRY}"), src)
         if kind == "export":
             with _as_perception_error():
-                _check_pt2_pickle_free(zf, top, src)
+                check_pt2_pickle_free(zf, top, src)
     actual = content_hash_of(path, src)
     if meta.content_hash != actual:
         raise PerceptionError(f"{src}: stereo metadata 'content_hash' {meta.content_hash} does not match the "
@@ -449,12 +449,12 @@ def save_stereo_model(module_or_program, path: str | Path, metadata: StereoModel
         program = torch.export.export(program.eval(), (torch.zeros(shape), torch.zeros(shape)))
     bare = io.BytesIO()
     with _as_perception_error():
-        _serialize(program, kind, bare, {})
+        serialize_program(program, kind, bare, {})
     meta = metadata.model_copy(update={"content_hash": content_hash_of(io.BytesIO(bare.getvalue()))})
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}-{threading.get_ident()}{path.suffix}")
     try:
         with open(tmp, "wb") as f:
-            _serialize(program, kind, f, {STEREO_META_ENTRY: meta.to_json()})
+            serialize_program(program, kind, f, {STEREO_META_ENTRY: meta.to_json()})
         if content_hash_of(tmp, str(tmp)) != meta.content_hash:
             raise PerceptionError(f"{path}: serialization is not deterministic; content hash differs")
         os.replace(tmp, path)
@@ -494,7 +494,7 @@ class TorchStereoEstimator(DepthEstimator):
         self.format, self.metadata = inspect_stereo_model(path)
         with _as_perception_error():
             self.device = resolve_device(device)
-            self._program = _load_program(Path(path), self.format, self.device)
+            self._program = load_program(Path(path), self.format, self.device)
         spec = self.metadata.input
         gain = 1.0 / 255.0 if spec.scale == "unit" else 1.0
         std = torch.tensor(spec.std, dtype=torch.float32, device=self.device).view(1, 3, 1, 1)

@@ -107,7 +107,7 @@ def _check_pt2_model(zf: zipfile.ZipFile, top: str, rel: set[str], name: str, so
             ) from None
 
 
-def _check_pt2_pickle_free(zf: zipfile.ZipFile, top: str, source: str) -> None:
+def check_pt2_pickle_free(zf: zipfile.ZipFile, top: str, source: str) -> None:
     """Refuse a .pt2 whose loading would unpickle arbitrary objects.
 
     ``torch.export.load`` uses ``torch.load(weights_only=False)`` / ``pickle.loads`` for pickled
@@ -128,7 +128,7 @@ def inspect_policy(path: str | Path) -> tuple[str, PolicyMetadata]:
     if kind == "export":
         zf, top = open_archive(str(path), path)
         with zf:
-            _check_pt2_pickle_free(zf, top, str(path))
+            check_pt2_pickle_free(zf, top, str(path))
     return kind, meta
 
 
@@ -170,7 +170,9 @@ def export_program(module: torch.nn.Module, meta: PolicyMetadata) -> torch.expor
     return torch.export.export(module.eval(), (example,), dynamic_shapes=dynamic)
 
 
-def _serialize(program, kind: str, f, extra: dict[str, str]) -> None:
+def serialize_program(program, kind: str, f, extra: dict[str, str]) -> None:
+    """Write a TorchScript module or an ExportedProgram to ``f`` with ``extra`` archive entries
+    (also used for stereo models, agrt.perception.depth)."""
     if kind == "torchscript":
         with quiet_jit():
             torch.jit.save(program, f, _extra_files=extra)
@@ -201,7 +203,7 @@ def save_policy(module_or_program, path: str | Path, metadata: PolicyMetadata) -
         raise PolicyError(f"{path}: policy files end in {sorted(SUFFIX_KIND)}, got '{path.suffix}'")
     program = _as_program(module_or_program, kind, metadata, path)
     bare = io.BytesIO()
-    _serialize(program, kind, bare, {})
+    serialize_program(program, kind, bare, {})
     digest = content_hash_of(io.BytesIO(bare.getvalue()))
     meta = PolicyMetadata.model_validate({**metadata.model_dump(), "content_hash": digest})
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -210,7 +212,7 @@ def save_policy(module_or_program, path: str | Path, metadata: PolicyMetadata) -
     )
     try:
         with open(tmp, "wb") as f:  # a file object: the archive's top folder is "archive"
-            _serialize(program, kind, f, {METADATA_ENTRY: meta.to_json()})
+            serialize_program(program, kind, f, {METADATA_ENTRY: meta.to_json()})
         if content_hash_of(tmp, tmp) != digest:
             raise PolicyError(f"{path}: serialization is not deterministic; content hash differs")
         os.replace(tmp, path)
@@ -223,7 +225,8 @@ def save_policy(module_or_program, path: str | Path, metadata: PolicyMetadata) -
 # ---------------------------------------------------------------- loading
 
 
-def _load_program(path: Path, kind: str, dev: torch.device):
+def load_program(path: Path, kind: str, dev: torch.device):
+    """Load a checked archive (torchscript | export) onto ``dev``; PolicyError on failure."""
     try:
         if kind == "torchscript":
             with quiet_jit():
@@ -252,7 +255,7 @@ def load_policy(
     path = Path(path)
     kind, meta = inspect_policy(path)
     dev = resolve_device(device)
-    program = _load_program(path, kind, dev)
+    program = load_program(path, kind, dev)
     policy = TorchPolicy(
         program, meta, dev, source=str(path), kind=kind, resample_to_fixed=resample_to_fixed
     )
