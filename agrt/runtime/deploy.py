@@ -35,17 +35,14 @@ def check_policy_against_rig(meta, rig) -> None:
 
 
 def limit_threads() -> int:
-    """Leave one core to the streamer, the drivers and their zenoh threads: the runtime's
-    torch and OpenCV pools use the rest. On 2 cores two-thread pools starved the setpoint
-    path (deliveries late past the 50 ms deadline while SGBM ran during the preflight), and
-    two-thread torch ops were also 4x slower under load (torch.unique of 78k keys: 13.3 ms
-    vs 3.4 ms; OpenMP workers spin and fight)."""
-    import cv2
+    """Leave one core to the streamer and drivers: torch's intra-op pool of the runtime uses
+    the rest. Two-thread torch ops on a loaded 2-core machine were 4x slower than one thread
+    (torch.unique of 78k keys: 13.3 ms vs 3.4 ms; OpenMP workers spin and fight). OpenCV's
+    pool is left alone: SGBM 3-way scales with threads and releases the GIL."""
     import torch
 
     n = max(1, (os.cpu_count() or 2) - 1)
     torch.set_num_threads(n)
-    cv2.setNumThreads(n)
     return n
 
 

@@ -17,9 +17,7 @@ from pathlib import Path
 PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent(nice: int = 0) -> None:
-    if nice:
-        os.nice(nice)  # before any thread exists, so every thread of the child inherits it
+def _die_with_parent() -> None:
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:  # not Linux: the streamer's runtime-liveliness watch still stops motion
@@ -31,11 +29,11 @@ class ProcessGroup:
         self.run_dir = run_dir
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, args: list[str], nice: int = 0) -> subprocess.Popen:
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
         log = open(self.run_dir / f"{name}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, "-m", *args], stdout=log, stderr=subprocess.STDOUT, env=env,
-                             preexec_fn=lambda: _die_with_parent(nice))
+                             preexec_fn=_die_with_parent)
         self.procs[name] = p
         return p
 
@@ -73,11 +71,8 @@ def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str) -> N
         group.start(f"sim_{arm}", ["drivers.sim_arm", "--rig", rig, "--arm", arm,
                                    "--log", str(group.run_dir / f"{arm}.jsonl")])
     mode = "rgbd" if camera_kind == "sim_rgbd" else "stereo"
-    # Rendering is the heaviest simulator work; at nice 10 it yields the cores to the
-    # processes on the setpoint path (streamer, drivers and their zenoh threads). Under full
-    # load a normal-priority camera delayed setpoints past their 50 ms deadline.
     group.start("sim_camera", ["drivers.sim_camera", "--rig", rig, "--mode", mode,
-                               "--log", str(group.run_dir / "camera.jsonl")], nice=10)
+                               "--log", str(group.run_dir / "camera.jsonl")])
 
 
 def start_streamer(group: ProcessGroup, rig_path: Path) -> None:
