@@ -173,7 +173,11 @@ class PlannerConfig(StrictModel):
 
 
 class DriverWatchConfig(StrictModel):
-    state_timeout_s: float = Field(default=0.2, gt=0, le=5)
+    state_timeout_s: float = Field(default=0.3, gt=0, le=5)  # a driver state older than this stops the episode
+    # A driver watchdog trip already stopped that arm and holds it; the episode aborts when
+    # trips exceed this count (a transient >100 ms stall on a loaded 2-core machine is survivable,
+    # a stream that keeps failing is not).
+    max_watchdog_trips: int = Field(default=2, ge=0, le=100)
     connect_timeout_s: float = Field(default=10.0, gt=0, le=120)
 
 

@@ -131,7 +131,7 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
                                 rig.perception.T_pflange_head.T())
         threshold = rig.task.termination_threshold or policy.metadata.termination_threshold
         with Bus(rig.bus, "runtime") as bus:
-            peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s)
+            peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s, rig.drivers.max_watchdog_trips)
             frames = make_frame_input(rig, bus)
             rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold,
                          frames, say, make_calibrator(rig, kin, run_dir), make_robot_filter(rig, kin))

@@ -23,7 +23,7 @@ REST_RAD_S = 1e-4  # commanded joint speed below which an arm counts as at rest
 class PeerWatch:
     """Tracks drivers (roles ``manip``/``neck``) and the streamer. Thread-safe."""
 
-    def __init__(self, bus: Bus, roles: list[str], state_timeout_s: float):
+    def __init__(self, bus: Bus, roles: list[str], state_timeout_s: float, max_watchdog_trips: int = 0):
         self.bus = bus
         self.roles = roles
         self.state_timeout_ns = int(state_timeout_s * 1e9)
@@ -36,6 +36,7 @@ class PeerWatch:
         self.fatal: str | None = None
         self.last_motion_ns = 0  # last streamer status with any commanded joint moving
         self._trips0: dict[str, int] | None = None  # driver watchdog trips when armed
+        self.max_watchdog_trips = max_watchdog_trips
         for r in roles:
             bus.subscribe(bus.keys.state(r), ArmState, self._on_state)
             bus.watch_alive(bus.keys.alive(r), self._on_alive)
@@ -98,8 +99,9 @@ class PeerWatch:
                 return f"{r}: state is {(t - st.t_ns) / 1e6:.0f} ms old (limit {self.state_timeout_ns / 1e6:.0f} ms)"
             if st.mode in ("fault", "estop"):
                 return f"{r}: driver in {st.mode}: {'; '.join(st.faults) or 'no detail'}"
-            if self._trips0 is not None and st.watchdog_trips > self._trips0[r]:
-                return f"{r}: driver watchdog tripped (setpoints stopped or were refused): " \
+            if self._trips0 is not None and st.watchdog_trips - self._trips0[r] > self.max_watchdog_trips:
+                return f"{r}: driver watchdog tripped {st.watchdog_trips - self._trips0[r]} times " \
+                       f"(setpoints stopped or were refused; allowed {self.max_watchdog_trips}): " \
                        f"{'; '.join(st.faults) or 'no detail'}"
         if self.streamer is not None and self.streamer.mode == "fault":
             return f"streamer fault: {'; '.join(self.streamer.faults)}"
