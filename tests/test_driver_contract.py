@@ -1,13 +1,16 @@
 """The driver contract (DESIGN §5) asserted over a real zenoh loopback session.
 
-Every test runs against each entry of ``DRIVERS``. A hardware adapter joins by adding a
-``DriverSpec``: how to build it in-process on its fake hardware (fake UR controller, virtual
-CAN bus, fake flexivrdk), how to start it as a process, and how to read back the commands
-it applied (in the :func:`drivers.sim_log.load_sim_log` layout). Nothing else changes.
+Every test runs against each entry of ``DRIVERS``. A hardware adapter joins with a module
+``tests/contract_spec_<name>.py`` whose ``SPECS`` lists ``DriverSpec``s: how to build the
+driver in-process on its fake hardware (fake UR controller, virtual CAN bus, fake flexivrdk)
+and tear the fake down, how to start it as a process (a context manager that runs the fake
+around the process), and how to read back the commands it applied (in the
+:func:`drivers.sim_log.load_sim_log` layout). Nothing else changes.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import signal
 import socket
@@ -15,9 +18,10 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import msgpack
 import numpy as np
@@ -44,7 +48,11 @@ class DriverSpec:
     robot: str
     make: Callable[[RobotConfig, BusConfig, Path, dict], DriverBase]  # in-process driver
     commands: Callable[[DriverBase, Path], dict]  # applied commands, load_sim_log layout
-    process_args: Callable[[BusConfig, Path], list[str]]  # argv after `python -m`
+    # Context manager around one driver process: starts its fake hardware (if any), yields the
+    # argv after `python -m`, stops the fake on exit.
+    process: Callable[[BusConfig, Path], AbstractContextManager[list[str]]]
+    teardown: Callable[[DriverBase], None] | None = None  # after driver.close(): stop the fake
+    check_process_log: Callable[[Path], None] | None = None  # what a cleanly exited process left
 
 
 def _sim_commands(driver: DriverBase, log_path: Path) -> dict:
@@ -53,17 +61,28 @@ def _sim_commands(driver: DriverBase, log_path: Path) -> dict:
 
 
 def _sim(robot: str) -> DriverSpec:
-    def process_args(bus: BusConfig, log_path: Path) -> list[str]:
-        return ["drivers.sim_arm", "--rig", "ur5_yam", "--arm", ARM, "--robot", robot, "--log", str(log_path),
+    @contextmanager
+    def process(bus: BusConfig, log_path: Path) -> Iterator[list[str]]:
+        yield ["drivers.sim_arm", "--rig", "ur5_yam", "--arm", ARM, "--robot", robot, "--log", str(log_path),
                 "--rig-id", bus.rig_id, "--base-port", str(bus.base_port), "--exit-when-parent-dies"]
 
     return DriverSpec(f"sim-{robot}", robot, lambda r, b, log, p: SimArmDriver(r, ARM, b, p, log_path=log),
-                      _sim_commands, process_args)
+                      _sim_commands, process, check_process_log=_sim_process_log)
+
+
+def _sim_process_log(log_path: Path) -> None:
+    lines = read_jsonl(log_path)
+    assert lines[0]["type"] == "header" and lines[-1]["type"] == "summary"
+
+
+HARDWARE_SPEC_MODULES = ("contract_spec_ur5", "contract_spec_flexiv", "contract_spec_yam")
 
 
 # The simulator on the UR5 (500 Hz, gripper) by default; AGRT_CONTRACT_ROBOTS=ur5,yam,flexiv_rizon4
 # also runs it at 250 Hz without a gripper and at 100 Hz with 7 joints.
 DRIVERS = [_sim(r) for r in os.environ.get("AGRT_CONTRACT_ROBOTS", "ur5").split(",")]
+for _mod in HARDWARE_SPEC_MODULES:
+    DRIVERS += importlib.import_module(_mod).SPECS
 
 
 class Harness:
@@ -107,7 +126,11 @@ class Harness:
             if self.tool is not None:
                 self.tool.close()
         finally:
-            self.driver.close()
+            try:
+                self.driver.close()
+            finally:
+                if self.spec.teardown is not None:
+                    self.spec.teardown(self.driver)
 
     def _on_state(self, st: ArmState) -> None:
         with self._lock:
@@ -482,10 +505,9 @@ def _port_open(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _spawn(spec: DriverSpec, bus_cfg: BusConfig, tmp_path: Path, *extra: str) -> subprocess.Popen:
-    args = [sys.executable, "-m", *spec.process_args(bus_cfg, tmp_path / "proc.jsonl"), *extra]
-    p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+def _spawn(argv: list[str], bus_cfg: BusConfig, *extra: str) -> subprocess.Popen:
+    p = subprocess.Popen([sys.executable, "-m", *argv, *extra], cwd=REPO, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     deadline = time.monotonic() + 15
     while not _port_open(bus_cfg.base_port + ROLE_PORTS[ARM]):
         if p.poll() is not None or time.monotonic() > deadline:
@@ -517,32 +539,34 @@ def _wait(pred, timeout_s: float, what: str, proc: subprocess.Popen | None = Non
 
 
 def test_process_sigterm_exits_cleanly(spec, bus_cfg, tmp_path):
-    p = _spawn(spec, bus_cfg, tmp_path, "--auto-enable")
-    tool, events, states = _watch(bus_cfg)
-    try:
-        _wait(lambda: states and states[-1].mode == "idle", 10.0, "auto-enabled state", p)
-        p.send_signal(signal.SIGTERM)
-        out = p.communicate(timeout=5)[0].decode()
-        assert p.returncode == 0, out
-        _wait(lambda: events and not events[-1][1], 1.0, "liveliness token removal")
-    finally:
-        if p.poll() is None:
-            p.kill()
-        tool.close()
-    lines = read_jsonl(tmp_path / "proc.jsonl")
-    assert lines[0]["type"] == "header" and lines[-1]["type"] == "summary"
+    with spec.process(bus_cfg, tmp_path / "proc.jsonl") as argv:
+        p = _spawn(argv, bus_cfg, "--auto-enable")
+        tool, events, states = _watch(bus_cfg)
+        try:
+            _wait(lambda: states and states[-1].mode == "idle", 10.0, "auto-enabled state", p)
+            p.send_signal(signal.SIGTERM)
+            out = p.communicate(timeout=5)[0].decode()
+            assert p.returncode == 0, out
+            _wait(lambda: events and not events[-1][1], 1.0, "liveliness token removal")
+        finally:
+            if p.poll() is None:
+                p.kill()
+            tool.close()
+    if spec.check_process_log is not None:
+        spec.check_process_log(tmp_path / "proc.jsonl")
 
 
 def test_liveliness_token_disappears_quickly_after_sigkill(spec, bus_cfg, tmp_path):
-    p = _spawn(spec, bus_cfg, tmp_path)
-    tool, events, _ = _watch(bus_cfg)
-    try:
-        _wait(lambda: events and events[-1][1], 10.0, "liveliness token", p)
-        t_kill = time.monotonic()
-        p.kill()
-        _wait(lambda: not events[-1][1], 1.0, "token removal")
-        assert events[-1][0] - t_kill < 0.1
-    finally:
-        p.kill()
-        p.wait()
-        tool.close()
+    with spec.process(bus_cfg, tmp_path / "proc.jsonl") as argv:
+        p = _spawn(argv, bus_cfg)
+        tool, events, _ = _watch(bus_cfg)
+        try:
+            _wait(lambda: events and events[-1][1], 10.0, "liveliness token", p)
+            t_kill = time.monotonic()
+            p.kill()
+            _wait(lambda: not events[-1][1], 1.0, "token removal")
+            assert events[-1][0] - t_kill < 0.1
+        finally:
+            p.kill()
+            p.wait()
+            tool.close()
