@@ -137,6 +137,8 @@ class TaskConfig(StrictModel):
     T_world_obj_start: Pose  # where the fixed grasp expects the object
     T_obj_ee: Pose  # grasp transform: EE (TCP) pose in the object frame
     pregrasp: PregraspConfig = Field(default_factory=PregraspConfig)
+    # The head's start pose for this task (joint angles, rad); None: the perception arm's home.
+    neck_home_rad: list[float] | None = None
     termination_threshold: float | None = Field(default=None, gt=0, lt=1)  # None: policy default
     termination_debounce_steps: int = Field(default=3, ge=1, le=50)
     max_duration_s: float = Field(default=60.0, gt=0, le=3600)

@@ -15,7 +15,7 @@ from agrt.config import load_rig
 from agrt.config.load import REPO_ROOT
 from agrt.errors import AgrtError, ConfigError
 from agrt.perception.frames import RgbdBusInput, StereoDepthInput
-from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder
+from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder, depth_roi_for_frames
 from agrt.planning.planner import NECK, MotionPlanner
 from agrt.policy.loader import load_policy
 from agrt.runtime.assemble import build_arms, build_scene
@@ -113,12 +113,17 @@ def _settle(rt: Runtime, peers: PeerWatch, reason: str, timeout_s: float = 3.0) 
 
 
 def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, run_dir: Path | None,
-           device: str = "auto", say=print) -> int:
-    """Run one episode; returns the process exit code (0 terminated, 1 aborted, 130 interrupted)."""
+           device: str = "auto", say=print, record_observations: bool = False) -> int:
+    """Run one episode; returns the process exit code (0 terminated, 1 aborted, 130 interrupted).
+    ``record_observations`` keeps every policy input and output under ``<run_dir>/observations``."""
     rig, kin, policy = prepare(robot, policy_path, rig_path, device)
     rig_file = Path(rig_path) if rig_path else REPO_ROOT / "configs" / "rigs" / f"{robot}_yam.yaml"
     run_dir = run_dir or REPO_ROOT / "runs" / time.strftime(f"%Y%m%d-%H%M%S-{robot}")
     run_dir.mkdir(parents=True, exist_ok=True)
+    if record_observations:
+        from agrt.policy.recording import RecordingPolicy
+
+        policy = RecordingPolicy(policy, run_dir / "observations")
     say(f"[agrt] robot {robot}, rig {rig.name}, policy {policy.metadata.name} ({policy_path}), run dir {run_dir}")
     group = ProcessGroup(run_dir)
     report = EpisodeReport(robot=robot, rig=rig.name, policy=str(policy_path))
@@ -133,7 +138,10 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
         with Bus(rig.bus, "runtime") as bus:
             peers = PeerWatch(bus, ["manip", "neck"], rig.drivers.state_timeout_s, rig.drivers.max_watchdog_trips)
             frames = make_frame_input(rig, bus)
-            rt = Runtime(rig, policy, planner, _builder(rig, kin, policy.metadata), bus, peers, report, threshold,
+            builder = _builder(rig, kin, policy.metadata)
+            if isinstance(frames, StereoDepthInput):  # depth only where the policy's crop box is seen
+                frames.roi_for = depth_roi_for_frames(builder, peers.history[NECK], rig.camera.latency_s)
+            rt = Runtime(rig, policy, planner, builder, bus, peers, report, threshold,
                          frames, say, make_calibrator(rig, kin, run_dir), make_robot_filter(rig, kin))
             try:
                 asyncio.run(_run_episode(rt))

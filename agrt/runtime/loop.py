@@ -21,7 +21,7 @@ from agrt.planning.planner import MANIP, NECK, PlanResult
 from agrt.policy.interface import validate_output
 from agrt.runtime.episode import ChunkRecord, EpisodeReport, State
 from agrt.runtime.latency import LatencyRecorder
-from agrt.runtime.pregrasp import joint_move, pregrasp_targets
+from agrt.runtime.pregrasp import home_q, joint_move, pregrasp_targets
 
 log = logging.getLogger("agrt.runtime")
 PREFLIGHT_START_GAP_S = 10.0
@@ -275,8 +275,7 @@ class Runtime:
 
     async def _go_home(self) -> None:
         self._enter(State.HOME)
-        res = joint_move(self.planner, self._start(), {r: self.planner.kin[r].config.q_home_rad
-                                                      for r in (MANIP, NECK)}, "home")
+        res = joint_move(self.planner, self._start(), home_q(self.rig, self.planner), "home")
         if res is not None:
             await self._execute(res, "home")
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agrt.clock import now_ns
-from agrt.errors import PlanningError
+from agrt.errors import ConfigError, PlanningError
 from agrt.geometry import interpolate_T, make_T
 from agrt.planning.planner import MANIP, NECK, MotionPlanner, PlanResult
 
@@ -56,15 +56,28 @@ def joint_move(planner: MotionPlanner, start, goal: dict[str, np.ndarray], what:
     return res
 
 
-def _home_move(planner: MotionPlanner, start) -> PlanResult | None:
-    return joint_move(planner, start, {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}, "home")
+def home_q(rig, planner: MotionPlanner) -> dict[str, np.ndarray]:
+    """Where each arm starts the task: the robots' home, the neck's from ``task.neck_home_rad``
+    when the task sets one (a task's start view: facing the side of a shelf, say)."""
+    q = {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}
+    if rig.task.neck_home_rad is not None:
+        qn, cfg = np.asarray(rig.task.neck_home_rad, dtype=float), planner.kin[NECK].config
+        if qn.shape != (cfg.dof,) or np.any(qn < cfg.q_min_rad) or np.any(qn > cfg.q_max_rad):
+            raise ConfigError(f"rig '{rig.name}' task.neck_home_rad = {qn.tolist()}: needs {cfg.dof} angles "
+                              f"within {cfg.q_min_rad.tolist()}..{cfg.q_max_rad.tolist()} rad")
+        q[NECK] = qn
+    return q
+
+
+def _home_move(rig, planner: MotionPlanner, start) -> PlanResult | None:
+    return joint_move(planner, start, home_q(rig, planner), "home")
 
 
 def pregrasp_targets(rig, planner: MotionPlanner, start: dict[str, tuple[int, np.ndarray]]) -> PregraspPlan:
     """Plan home + approach/descend/close/lift for the task's fixed grasp; PlanningError if infeasible."""
     task, pg = rig.task, rig.task.pregrasp
-    home = _home_move(planner, start)
-    q_home = {r: planner.kin[r].config.q_home_rad for r in (MANIP, NECK)}
+    home = _home_move(rig, planner, start)
+    q_home = home_q(rig, planner)
     T_grasp = task.T_world_obj_start.T() @ task.T_obj_ee.T()
     T_pre = make_T(T_grasp[:3, :3], T_grasp[:3, 3] + [0, 0, pg.approach_m])
     T_lift = make_T(T_grasp[:3, :3], T_grasp[:3, 3] + [0, 0, pg.lift_m])

@@ -1,0 +1,1 @@
+"""Simulated task suite: task specs, seeded scenes, stage detectors, evaluation."""

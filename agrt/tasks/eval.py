@@ -1,0 +1,139 @@
+"""``agrt eval``: seeded episodes of a task through the normal dry-run path (simulated arms and
+stereo camera, depth, calibration, policy, planner, streamer), scored with the stage detectors.
+
+    agrt eval --task book --robot ur5 --episodes 20 --seed 0 [--no-active-vision] [--out DIR]
+
+Prints progress and a table in the form of the paper's Table I; writes ``DIR/eval.json``
+(per-episode stages, failure class and reason, latencies) and ``DIR/ep_XXX/picture.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from agrt.config import load_rig
+from agrt.config.load import REPO_ROOT
+from agrt.runtime.assemble import build_arms, build_scene
+from agrt.runtime.episode import load_report
+from agrt.runtime.verify import collisions_in_log
+from agrt.tasks.pictures import episode_picture
+from agrt.tasks.reference_policy import save_task_policy
+from agrt.tasks.scene import episode_rig, sample_scene, write_rig
+from agrt.tasks.spec import load_task
+from agrt.tasks.stages import contacts, evaluate_stages, object_track
+
+# Failure classes, first match on the episode's reason (and last rejection) wins. Planner
+# reasons read "<arm> <ik|limits|speed|collision> at step k: ..." (agrt.planning.checks).
+FAILURE_CLASSES = (
+    ("collision predicted and avoided", (" collision at step", "collision predicted", "predicted manip")),
+    ("IK", (" ik at step",)),
+    ("limits / speed", (" limits at step", " speed at step")),
+    ("perception gate", ("perceptionerror", "gate", "no frame", "calibration", "points in the crop")),
+    ("timeout", ("max_duration_s",)),
+    ("driver / stalled process", ("state is", "watchdog", "driver", "not alive", "died")),
+)
+
+
+def classify(report: dict, stages: list[dict]) -> str:
+    if all(s["reached"] for s in stages):
+        return "success"
+    text = f"{report.get('reason', '')} {' '.join(report.get('rejections', [])[-1:])}".lower()
+    for name, keys in FAILURE_CLASSES:
+        if any(k in text for k in keys):
+            return name
+    if report.get("outcome") == "terminated":
+        return "wrong target (terminated elsewhere)"
+    return f"other ({report.get('outcome')})"
+
+
+def run_episode(task, robot: str, policy_path: Path, seed: int, ep_dir: Path, base_port: int | None) -> dict:
+    from agrt.runtime.deploy import deploy
+
+    base = load_rig(None, manipulator=robot)
+    if base_port is not None:
+        base = base.model_copy(update={"bus": base.bus.model_copy(update={"base_port": base_port,
+                                                                          "rig_id": f"eval{base_port}"})})
+    scene = sample_scene(task, seed)
+    rig = episode_rig(base, task, scene)
+    rig_path = write_rig(rig, ep_dir / "rig.yaml")
+    t0 = time.monotonic()
+    lines: list[str] = []
+    code = deploy(robot, str(policy_path), str(rig_path), True, ep_dir, say=lines.append, record_observations=True)
+    (ep_dir / "deploy.log").write_text("\n".join(lines) + "\n")
+    wall_s = time.monotonic() - t0
+    rig = load_rig(rig_path)
+    kin = build_arms(rig)
+    report = load_report(ep_dir / "report.json")
+    track = object_track(ep_dir, rig, kin)
+    hits = contacts(track, scene, rig.task.object_size_m)
+    stages = evaluate_stages(task, scene, track, hits)
+    arm_hits = collisions_in_log(ep_dir, build_scene(rig, kin))
+    result = {"seed": seed, "scene": scene.summary(), "exit_code": code, "wall_s": round(wall_s, 1),
+              "outcome": report["outcome"], "reason": report["reason"], "stages": stages,
+              "failure": classify(report, stages), "object_contacts": hits[:5], "arm_collisions": arm_hits[:5],
+              "chunks": {k: report[k] for k in ("chunks_executed", "chunks_clipped", "chunks_rejected")},
+              "rejections": report["rejections"][-3:], "skipped": report["skipped"], "latency_ms": report["latency"]}
+    title = f"{task.name} {robot} seed {seed}: {result['failure']}"
+    result["picture"] = str(episode_picture(ep_dir / "picture.png", rig, kin, track, scene, stages, title))
+    return result
+
+
+def table(task_name: str, rows: dict[str, list[dict]]) -> str:
+    """Table I layout: one line per variant, stage successes out of N."""
+    lines = [f"{'':28s}" + "".join(f"{'Stage ' + str(i + 1):>10s}" for i in range(3)) + f"  ({task_name})"]
+    for variant, eps in rows.items():
+        n = len(eps)
+        cells = [sum(e["stages"][i]["reached"] for e in eps) for i in range(3)]
+        lines.append(f"{variant:28s}" + "".join(f"{f'{c}/{n}':>10s}" for c in cells))
+    return "\n".join(lines)
+
+
+def run_eval(task_name: str, robot: str, episodes: int, seed: int, active_vision: bool, out: Path | None,
+             base_port: int | None = None, say=print) -> dict:
+    task = load_task(task_name)
+    variant = "active vision" if active_vision else "w/o active vision"
+    out = out or REPO_ROOT / "runs" / f"eval-{task.name}-{robot}-{'av' if active_vision else 'fixed'}-s{seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    policy_path = out / f"{task.name}_{'av' if active_vision else 'fixed'}.pt"
+    save_task_policy(task, policy_path, active_vision)
+    say(f"[agrt eval] {task.name} on {robot}, {variant}, {episodes} episodes from seed {seed} -> {out}")
+    results, t0 = [], time.monotonic()
+    for i in range(episodes):
+        res = run_episode(task, robot, policy_path, seed + i, out / f"ep_{i:03d}", base_port)
+        results.append(res)
+        marks = "".join("+" if s["reached"] else "-" for s in res["stages"])
+        say(f"[agrt eval] {i + 1}/{episodes} seed {seed + i}: stages {marks} {res['failure']} "
+            f"({res['wall_s']:.0f} s; {res['reason'][:90]})")
+    summary = {"task": task.name, "robot": robot, "variant": variant, "episodes": episodes, "seed": seed,
+               "wall_s": round(time.monotonic() - t0, 1),
+               "stage_successes": [sum(r["stages"][k]["reached"] for r in results) for k in range(3)],
+               "failures": _count(r["failure"] for r in results),
+               "arm_collision_episodes": sum(bool(r["arm_collisions"]) for r in results),
+               "episodes_detail": results}
+    (out / "eval.json").write_text(json.dumps(summary, indent=1, default=str))
+    say(table(task.name, {variant: results}))
+    say(f"[agrt eval] failures: {summary['failures']}; arm collisions in {summary['arm_collision_episodes']} "
+        f"episodes; {summary['wall_s']:.0f} s total; report {out / 'eval.json'}")
+    return summary
+
+
+def _count(items) -> dict:
+    d: dict[str, int] = {}
+    for x in items:
+        d[x] = d.get(x, 0) + 1
+    return d
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("eval", help="seeded simulated episodes of a task, scored by stage (Table I)")
+    e.add_argument("--task", required=True, help="book | bread | pour (configs/tasks/<name>.yaml) or a file")
+    e.add_argument("--robot", required=True, choices=["ur5", "flexiv_rizon4"])
+    e.add_argument("--episodes", type=int, default=20)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--no-active-vision", action="store_true", help="fixed-head variant of the reference policy")
+    e.add_argument("--out", type=Path, help="output directory (default runs/eval-...)")
+    e.add_argument("--base-port", type=int, help="bus base port (default: the rig's)")
+    e.set_defaults(func=lambda a: 0 if run_eval(a.task, a.robot, a.episodes, a.seed, not a.no_active_vision,
+                                                  a.out, a.base_port) else 1)

@@ -1,0 +1,169 @@
+"""Reference policies of the task suite: hand-written torch modules that read only the point
+cloud (world frame, rgb in [0, 1]) and output what a trained policy would (DESIGN §3).
+
+Per call (stateless, like a policy without memory):
+- the carried object: points of its colour (chromaticity within 0.08, brightness > 0.15); its
+  centre = the top face's xy centre, ``top - h/2`` in z (the camera looks down at it);
+- the target: points of the target colour inside the task's z band (a slot's back-wall patch,
+  a toaster slot's lining, the cup); when at least ``target_min_points`` are seen, target =
+  (mean x, mean y, target_z) + offset, otherwise the task's nominal target (the prior: where
+  it usually is);
+- object path, by where the object is (so consecutive chunks agree): low and away from the
+  target column -> approach waypoint A, then align L (target + align_dz up), then down to the
+  target F; at a safe height -> L then F; in the target column -> F. Poses along the path at
+  ``speed`` with steps due at t_obs + k dt; the object is tilted about its x axis in
+  proportion to the progress from L to F (pouring), otherwise kept upright;
+- head (relative to the head at t_obs): while the target is unseen, an orbit about an axis
+  (head frame) through a point ``orbit_radius`` ahead of the camera, so the view sweeps
+  around the fixture it looks at; identity once the target is seen. The fixed-head variant
+  ("without active vision") outputs identity always and is otherwise the same module;
+- terminate: sigmoid((tol - |F - p0|) / 4 mm), F seen or the prior.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from agrt.tasks.spec import TaskSpec
+
+HORIZON, DT_S = 20, 0.1
+CHROMA_TOL = 0.08
+MIN_BRIGHTNESS = 0.15
+MIN_OBJ_POINTS = 20
+TOP_FACE_M = 0.01
+
+
+def _chroma(rgb: tuple[float, float, float]) -> torch.Tensor:
+    c = torch.tensor(rgb, dtype=torch.float32)
+    return c / c.sum()
+
+
+class TaskPolicy(nn.Module):
+    """forward(points (1, N, 6)) -> obj (1, T, 9), head (1, T, 9), terminate (1,)."""
+
+    def __init__(self, task: TaskSpec, active_vision: bool = True, horizon: int = HORIZON, dt_s: float = DT_S):
+        super().__init__()
+        p, o = task.policy, task.object
+        self.register_buffer("obj_chroma", _chroma(o.colour_rgb))
+        self.register_buffer("target_chroma", _chroma(p.target_colour_rgb))
+        self.register_buffer("target_offset", torch.tensor(p.target_from_points_m, dtype=torch.float32))
+        self.register_buffer("nominal", torch.tensor(p.nominal_target_m, dtype=torch.float32))
+        self.register_buffer("approach", torch.tensor(p.approach_m, dtype=torch.float32))
+        axis = torch.tensor(p.orbit_axis_head, dtype=torch.float32)
+        self.register_buffer("orbit_axis", axis / torch.linalg.vector_norm(axis))
+        self.register_buffer("orbit_centre", torch.tensor([0.0, 0.0, p.orbit_radius_m]))
+        self.z_lo, self.z_hi = float(p.target_z_band_m[0]), float(p.target_z_band_m[1])
+        self.target_z, self.align_dz = float(p.target_z_m), float(p.align_dz_m)
+        self.min_target = int(p.target_min_points)
+        self.half_h = float(o.size_m[2]) / 2
+        self.tilt = float(p.tilt_rad)
+        self.step_m = float(p.speed_m_s) * dt_s
+        self.tol = float(p.tol_m)
+        self.orbit_step = float(p.orbit_rate_rad_s) * dt_s
+        self.lift_step = float(p.orbit_lift_m_s) * dt_s
+        self.active = bool(active_vision)
+        self.horizon = horizon
+        self.chroma_tol, self.min_bright, self.min_obj = CHROMA_TOL, MIN_BRIGHTNESS, MIN_OBJ_POINTS
+        self.top_face = TOP_FACE_M
+
+    def _mask(self, rgb: torch.Tensor, chroma: torch.Tensor) -> torch.Tensor:
+        s = rgb.sum(dim=1, keepdim=True)  # (N, 1)
+        c = rgb / torch.clamp(s, min=1e-6)
+        return (torch.linalg.vector_norm(c - chroma, dim=1) < self.chroma_tol) & (s[:, 0] > self.min_bright)
+
+    def estimate_object(self, xyz: torch.Tensor, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(object centre (3,) world, seen); unseen: the mean of the 16 highest points."""
+        m = self._mask(rgb, self.obj_chroma)
+        z_top = torch.where(m, xyz[:, 2], torch.full_like(xyz[:, 2], -1e6)).amax()
+        top = (m & (xyz[:, 2] > z_top - self.top_face)).unsqueeze(1)  # (N, 1)
+        lo = torch.where(top, xyz, torch.full_like(xyz, 1e6)).amin(dim=0)
+        hi = torch.where(top, xyz, torch.full_like(xyz, -1e6)).amax(dim=0)
+        centre = torch.stack([(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, z_top - self.half_h])
+        k = min(16, int(xyz.shape[0]))
+        fallback = xyz[torch.topk(xyz[:, 2], k).indices].mean(dim=0)
+        seen = m.sum() >= self.min_obj
+        return torch.where(seen, centre, fallback), seen
+
+    def estimate_target(self, xyz: torch.Tensor, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        m = self._mask(rgb, self.target_chroma) & (xyz[:, 2] > self.z_lo) & (xyz[:, 2] < self.z_hi)
+        n = m.sum()
+        mean = (xyz * m.unsqueeze(1).to(xyz.dtype)).sum(dim=0) / torch.clamp(n.to(xyz.dtype), min=1.0)
+        est = torch.stack([mean[0], mean[1], torch.full_like(mean[0], self.target_z)]) + self.target_offset
+        seen = n >= self.min_target
+        return torch.where(seen, est, self.nominal), seen
+
+    def path(self, p0: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
+        """Waypoints (3, 3) from p0's phase (repeated last points are zero-length segments)."""
+        L = F + torch.tensor([0.0, 0.0, self.align_dz], dtype=F.dtype)
+        in_column = (torch.linalg.vector_norm(p0[:2] - F[:2]) < 1.5 * self.tol) & (p0[2] < L[2] + 0.03)
+        safe = p0[2] >= L[2] - 0.02
+        via_a = torch.stack([self.approach, L, F])
+        via_l = torch.stack([L, L, F])
+        down = torch.stack([F, F, F])
+        return torch.where(in_column, down, torch.where(safe, via_l, via_a))
+
+    def sample(self, p0: torch.Tensor, wps: torch.Tensor) -> torch.Tensor:
+        """Points (T, 3) at arc length k * step along p0 -> wps[0] -> wps[1] -> wps[2]."""
+        pts = torch.cat([p0.unsqueeze(0), wps])  # (4, 3)
+        seg = torch.linalg.vector_norm(pts[1:] - pts[:-1], dim=1)  # (3,)
+        cum = torch.cat([torch.zeros(1, dtype=seg.dtype), torch.cumsum(seg, 0)])  # (4,)
+        s = torch.arange(self.horizon, dtype=p0.dtype) * self.step_m
+        s = torch.clamp(s, max=cum[-1])
+        i = torch.clamp(torch.searchsorted(cum[1:].contiguous(), s.contiguous()), max=2)  # (T,)
+        frac = (s - cum[i]) / torch.clamp(seg[i], min=1e-9)
+        return pts[i] + frac.clamp(0.0, 1.0).unsqueeze(1) * (pts[i + 1] - pts[i])
+
+    def orientations(self, p: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
+        """rot6d (T, 6): tilt about the object x axis growing from L to F."""
+        frac = torch.clamp(1.0 - torch.linalg.vector_norm(p - F, dim=1) / max(self.align_dz, 1e-6), 0.0, 1.0)
+        a = frac * self.tilt
+        one, zero = torch.ones_like(a), torch.zeros_like(a)
+        return torch.stack([one, zero, zero, zero, torch.cos(a), torch.sin(a)], dim=1)
+
+    def head(self, target_seen: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        k = torch.arange(self.horizon, dtype=dtype)
+        move = (~target_seen) & torch.tensor(self.active)
+        ang = k * self.orbit_step * move.to(dtype)  # (T,)
+        w = self.orbit_axis.unsqueeze(0) * ang.unsqueeze(1)  # (T, 3) axis-angle
+        R = torch.linalg.matrix_exp(_skew(w))  # (T, 3, 3)
+        t = self.orbit_centre - R @ self.orbit_centre  # (T, 3)
+        t = t + torch.stack([torch.zeros_like(k), -k * self.lift_step, torch.zeros_like(k)], 1) * move.to(dtype)
+        return torch.cat([t, R[:, :, 0], R[:, :, 1]], dim=1)
+
+    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        xyz, rgb = points[0, :, :3], points[0, :, 3:6]  # (N, 3) world, (N, 3) rgb01
+        p0, _ = self.estimate_object(xyz, rgb)
+        F, target_seen = self.estimate_target(xyz, rgb)
+        p = self.sample(p0, self.path(p0, F))  # (T, 3)
+        obj = torch.cat([p, self.orientations(p, F)], dim=1)  # (T, 9)
+        head = self.head(target_seen, points.dtype)  # (T, 9)
+        terminate = torch.sigmoid((self.tol - torch.linalg.vector_norm(F - p0)) / 0.004).reshape(1)
+        return obj.unsqueeze(0), head.unsqueeze(0), terminate
+
+
+def _skew(w: torch.Tensor) -> torch.Tensor:
+    """(T, 3) -> (T, 3, 3) cross-product matrices."""
+    z = torch.zeros_like(w[:, 0])
+    return torch.stack([torch.stack([z, -w[:, 2], w[:, 1]], 1), torch.stack([w[:, 2], z, -w[:, 0]], 1),
+                        torch.stack([-w[:, 1], w[:, 0], z], 1)], 1)
+
+
+def task_metadata(task: TaskSpec, active_vision: bool):
+    from agrt.policy.metadata import ObservationSpec, PolicyMetadata
+
+    p = task.policy
+    variant = "active" if active_vision else "fixed-head"
+    return PolicyMetadata(
+        name=f"reference-{task.name}-{variant}", horizon=HORIZON, dt_s=DT_S,
+        observation=ObservationSpec(crop_min_m=p.crop_min_m, crop_max_m=p.crop_max_m, voxel_size_m=0.005,
+                                    max_points=8192, min_points=200),
+        termination_threshold=0.5,
+        producer=f"agrt.tasks.reference_policy task={task.name} {variant} (no learned weights)")
+
+
+def save_task_policy(task: TaskSpec, out, active_vision: bool = True):
+    """Export the task's reference policy (or its fixed-head variant) as a policy file."""
+    from agrt.policy.loader import save_policy
+
+    return save_policy(TaskPolicy(task, active_vision).eval(), out, task_metadata(task, active_vision))
