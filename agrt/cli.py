@@ -1,4 +1,4 @@
-"""``agrt`` command line: deploy, check, calibrate."""
+"""``agrt`` command line: deploy, check, calibrate, hil, eval."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from agrt.errors import AgrtError
 def _cmd_deploy(a) -> int:
     from agrt.runtime.deploy import deploy
 
-    return deploy(a.robot, a.policy, a.rig, a.dry_run, Path(a.run_dir) if a.run_dir else None, a.device)
+    return deploy(a.robot, a.policy, a.rig, a.dry_run, Path(a.run_dir) if a.run_dir else None, a.device,
+                  record_observations=a.record_observations)
 
 
 def _cmd_check(a) -> int:
@@ -58,6 +59,8 @@ def main(argv=None) -> int:
     d.add_argument("--dry-run", action="store_true", help="start simulated arms and camera instead of hardware")
     d.add_argument("--run-dir", help="where logs and the report go (default runs/<time>-<robot>)")
     d.add_argument("--device", default="auto", help="policy device: auto | cpu | cuda | cuda:N")
+    d.add_argument("--record-observations", action="store_true",
+                   help="keep every policy input/output under <run-dir>/observations (npz)")
     d.set_defaults(func=_cmd_deploy)
     c = sub.add_parser("check", help="validate configs (and a policy) without moving anything")
     c.add_argument("--robot", required=True)
@@ -73,6 +76,12 @@ def main(argv=None) -> int:
     k.add_argument("--q-neck-rad", help="neck joint state at the recorded frame, comma separated")
     k.add_argument("--timeout-s", type=float, default=10.0)
     k.set_defaults(func=_cmd_calibrate)
+    from agrt.hil.setup import add_parser as add_hil_parser
+
+    add_hil_parser(sub)
+    from agrt.tasks.eval import add_parser as add_eval_parser
+
+    add_eval_parser(sub)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:

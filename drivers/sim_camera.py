@@ -58,6 +58,9 @@ STEREO_BASELINE_M = ZED_MINI_BASELINE_M  # 0.063 m
 MODES = ("rgbd", "stereo", "both")
 
 
+GRASP_EVERY_NS = 10_000_000  # grasp rule evaluated on manipulator states this far apart
+
+
 @dataclass(frozen=True)
 class SimFrame:
     t_exposure_ns: int
@@ -93,6 +96,7 @@ class SimCameraModel:
         self.manip = JointStateHistory(max_extrapolation_s=0.05)  # q with the gripper width appended
         t = rig.task
         self.grasp = GraspAttachment(t.T_world_obj_start.T(), t.T_obj_ee.T(), float(min(t.object_size_m[:2])))
+        self._t_grasp_ns = 0  # newest manipulator state the grasp rule has seen
 
     def on_neck_state(self, st: ArmState) -> None:
         self.neck.append(st.t_ns, st.q_rad)
@@ -118,11 +122,19 @@ class SimCameraModel:
         return self.neck_kin.fk(q) @ self.T_pflange_cam, q, stale
 
     def T_world_obj_at(self, t_ns: int) -> np.ndarray:
+        """The object pose at ``t_ns``. The grasp rule sees every manipulator state since the
+        last call (every GRASP_EVERY_NS at most), not only frame times: a gripper that closes and
+        lifts between two slow frames still picks the object up."""
+        ts, qs = self.manip.samples_between(self._t_grasp_ns, t_ns)
         got = self._at(self.manip, t_ns)
         if got is not None:
-            q_g = got[0]
+            ts, qs = np.append(ts, t_ns), [*qs, got[0]]
+        for t, q_g in zip(ts, qs):
+            if t - self._t_grasp_ns < GRASP_EVERY_NS and t != ts[-1]:
+                continue
             grip = None if np.isnan(q_g[-1]) else float(q_g[-1])
             self.grasp.update(self.manip_kin.fk_ee(q_g[:-1]), grip)
+            self._t_grasp_ns = max(self._t_grasp_ns, int(t))
         return self.grasp.T_world_obj
 
     def frame_at(self, t_ns: int, with_right: bool | None = None) -> SimFrame | None:

@@ -40,6 +40,12 @@ class JointStateHistory:
                 return None
             return self._t_ns[-1], self._q[-1].copy()
 
+    def samples_between(self, t0_ns: int, t1_ns: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Samples with t0_ns < t <= t1_ns, oldest first: (t_ns (K,), [q_rad (n,)] * K)."""
+        with self._lock:
+            pairs = [(t, q) for t, q in zip(self._t_ns, self._q) if t0_ns < t <= t1_ns]
+        return np.array([t for t, _ in pairs], dtype=np.int64), [q.copy() for _, q in pairs]
+
     def at(self, t_ns: int) -> np.ndarray:
         with self._lock:
             if not self._t_ns:

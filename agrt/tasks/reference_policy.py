@@ -1,23 +1,26 @@
 """Reference policies of the task suite: hand-written torch modules that read only the point
 cloud (world frame, rgb in [0, 1]) and output what a trained policy would (DESIGN §3).
 
-Per call (stateless, like a policy without memory):
+Per call (the only state is the target's last clear view, kept for the episode: a policy file
+is loaded once per episode):
 - the carried object: points of its colour (chromaticity within 0.08, brightness > 0.15); its
-  centre = the top face's xy centre, ``top - h/2`` in z (the camera looks down at it);
+  centre = the median xy of its top face, ``top - h/2`` in z (the camera looks down at it);
 - the target: points of the target colour inside the task's z band (a slot's back-wall patch,
-  a toaster slot's lining, the cup); when at least ``target_min_points`` are seen, target =
-  (mean x, mean y, target_z) + offset, otherwise the task's nominal target (the prior: where
-  it usually is);
+  a toaster slot's lining, the cup); when at least ``target_min_points`` are seen while the
+  object cannot hide it, target = (x, y, target_z) + offset is remembered; before any such
+  view, the task's nominal target (the prior: where it usually is);
 - object path, by where the object is (so consecutive chunks agree): low and away from the
-  target column -> approach waypoint A, then align L (target + align_dz up), then down to the
-  target F; at a safe height -> L then F; in the target column -> F. Poses along the path at
+  target -> approach waypoint A, then align L (target + align_dz up), then down to the target F;
+  at a safe height -> L then F; below L within ``descend_box`` (|dx|, |dy|) of F -> straight
+  down onto F. Poses along the path at
   ``speed`` with steps due at t_obs + k dt; the object is tilted about its x axis in
   proportion to the progress from L to F (pouring), otherwise kept upright;
 - head (relative to the head at t_obs): while the target is unseen, an orbit about an axis
   (head frame) through a point ``orbit_radius`` ahead of the camera, so the view sweeps
-  around the fixture it looks at; identity once the target is seen. The fixed-head variant
+  around the fixture it looks at, rising along the axis at ``orbit_lift``; identity once the target
+  is seen. The fixed-head variant
   ("without active vision") outputs identity always and is otherwise the same module;
-- terminate: sigmoid((tol - |F - p0|) / 4 mm), F seen or the prior.
+- terminate: high once the object is within tol of F in height and 2 tol sideways.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ HORIZON, DT_S = 20, 0.1
 CHROMA_TOL = 0.08
 MIN_BRIGHTNESS = 0.15
 MIN_OBJ_POINTS = 20
-TOP_FACE_M = 0.01
+TOP_FACE_M = 0.008
 
 
 def _chroma(rgb: tuple[float, float, float]) -> torch.Tensor:
@@ -50,12 +53,18 @@ class TaskPolicy(nn.Module):
         self.register_buffer("target_offset", torch.tensor(p.target_from_points_m, dtype=torch.float32))
         self.register_buffer("nominal", torch.tensor(p.nominal_target_m, dtype=torch.float32))
         self.register_buffer("approach", torch.tensor(p.approach_m, dtype=torch.float32))
+        # Episode memory (one policy load per episode): the last clear view of the target.
+        self.register_buffer("mem_target", torch.zeros(3))
+        self.register_buffer("has_mem", torch.tensor(False))
         axis = torch.tensor(p.orbit_axis_head, dtype=torch.float32)
         self.register_buffer("orbit_axis", axis / torch.linalg.vector_norm(axis))
         self.register_buffer("orbit_centre", torch.tensor([0.0, 0.0, p.orbit_radius_m]))
         self.z_lo, self.z_hi = float(p.target_z_band_m[0]), float(p.target_z_band_m[1])
         self.target_z, self.align_dz = float(p.target_z_m), float(p.align_dz_m)
         self.min_target = int(p.target_min_points)
+        self.x_quantile = float(p.target_x_quantile)
+        self.target_width = float(p.target_width_m)
+        self.register_buffer("descend_box", torch.tensor(p.descend_box_m, dtype=torch.float32))
         self.half_h = float(o.size_m[2]) / 2
         self.tilt = float(p.tilt_rad)
         self.step_m = float(p.speed_m_s) * dt_s
@@ -73,35 +82,54 @@ class TaskPolicy(nn.Module):
         return (torch.linalg.vector_norm(c - chroma, dim=1) < self.chroma_tol) & (s[:, 0] > self.min_bright)
 
     def estimate_object(self, xyz: torch.Tensor, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(object centre (3,) world, seen); unseen: the mean of the 16 highest points."""
+        """(object centre (3,) world, seen): top = 98th percentile of the object's z, xy = the
+        median of its top-face points (robust to stereo outliers and to the side faces the
+        camera also sees); unseen: the mean of the 16 highest points."""
         m = self._mask(rgb, self.obj_chroma)
-        z_top = torch.where(m, xyz[:, 2], torch.full_like(xyz[:, 2], -1e6)).amax()
-        top = (m & (xyz[:, 2] > z_top - self.top_face)).unsqueeze(1)  # (N, 1)
-        lo = torch.where(top, xyz, torch.full_like(xyz, 1e6)).amin(dim=0)
-        hi = torch.where(top, xyz, torch.full_like(xyz, -1e6)).amax(dim=0)
-        centre = torch.stack([(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, z_top - self.half_h])
+        z_obj = xyz[:, 2][m]
         k = min(16, int(xyz.shape[0]))
         fallback = xyz[torch.topk(xyz[:, 2], k).indices].mean(dim=0)
-        seen = m.sum() >= self.min_obj
-        return torch.where(seen, centre, fallback), seen
+        if int(z_obj.shape[0]) < self.min_obj:
+            return fallback, torch.tensor(False)
+        z_top = torch.quantile(z_obj, 0.98)
+        top = m & (xyz[:, 2] > z_top - self.top_face)
+        xy = xyz[top][:, :2].median(dim=0).values
+        return torch.stack([xy[0], xy[1], z_top - self.half_h]), torch.tensor(True)
 
-    def estimate_target(self, xyz: torch.Tensor, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def estimate_target(self, xyz: torch.Tensor, rgb: torch.Tensor, p0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(target (3,) world, seen): median y (or, with ``target_width``, the centre from the
+        patch's outer edges), ``target_x_quantile`` of x (stereo smears a far patch towards an
+        occluder in front of it: the far quantile is the patch), ``target_z``."""
         m = self._mask(rgb, self.target_chroma) & (xyz[:, 2] > self.z_lo) & (xyz[:, 2] < self.z_hi)
-        n = m.sum()
-        mean = (xyz * m.unsqueeze(1).to(xyz.dtype)).sum(dim=0) / torch.clamp(n.to(xyz.dtype), min=1.0)
-        est = torch.stack([mean[0], mean[1], torch.full_like(mean[0], self.target_z)]) + self.target_offset
-        seen = n >= self.min_target
-        return torch.where(seen, est, self.nominal), seen
+        pts = xyz[m]
+        if int(pts.shape[0]) < self.min_target:
+            return self.nominal, torch.tensor(False)
+        x = torch.quantile(pts[:, 0], self.x_quantile)
+        y = pts[:, 1].median()
+        if self.target_width > 0.0:
+            # The carried object may hide the middle of the patch (or all but one side of it):
+            # its outer edges are still where they are, and its width is known.
+            lo, hi = torch.quantile(pts[:, 1], 0.03), torch.quantile(pts[:, 1], 0.97)
+            half = 0.5 * self.target_width
+            one_side = torch.where(hi - p0[1] > p0[1] - lo, hi - half, lo + half)
+            hidden_by_object = torch.abs(p0[1] - y) < self.target_width
+            y = torch.where(hi - lo >= 0.8 * self.target_width, 0.5 * (lo + hi),
+                            torch.where(hidden_by_object, one_side, y))
+        return torch.stack([x, y, torch.full_like(x, self.target_z)]) + self.target_offset, torch.tensor(True)
 
-    def path(self, p0: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
-        """Waypoints (3, 3) from p0's phase (repeated last points are zero-length segments)."""
+    def phase_start(self, p0: torch.Tensor, F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(start point (3,), waypoints (3, 3)) from where the object is. Below the align height
+        near the target the object only descends, straight over the target: the target estimate,
+        not the noisier object estimate, sets the xy of every step."""
         L = F + torch.tensor([0.0, 0.0, self.align_dz], dtype=F.dtype)
-        in_column = (torch.linalg.vector_norm(p0[:2] - F[:2]) < 1.5 * self.tol) & (p0[2] < L[2] + 0.03)
+        near = torch.all(torch.abs(p0[:2] - F[:2]) < self.descend_box)
+        descending = near & (p0[2] < L[2] - 0.02)
         safe = p0[2] >= L[2] - 0.02
         via_a = torch.stack([self.approach, L, F])
         via_l = torch.stack([L, L, F])
         down = torch.stack([F, F, F])
-        return torch.where(in_column, down, torch.where(safe, via_l, via_a))
+        start = torch.where(descending, torch.stack([F[0], F[1], p0[2]]), p0)
+        return start, torch.where(descending, down, torch.where(safe, via_l, via_a))
 
     def sample(self, p0: torch.Tensor, wps: torch.Tensor) -> torch.Tensor:
         """Points (T, 3) at arc length k * step along p0 -> wps[0] -> wps[1] -> wps[2]."""
@@ -128,17 +156,28 @@ class TaskPolicy(nn.Module):
         w = self.orbit_axis.unsqueeze(0) * ang.unsqueeze(1)  # (T, 3) axis-angle
         R = torch.linalg.matrix_exp(_skew(w))  # (T, 3, 3)
         t = self.orbit_centre - R @ self.orbit_centre  # (T, 3)
-        t = t + torch.stack([torch.zeros_like(k), -k * self.lift_step, torch.zeros_like(k)], 1) * move.to(dtype)
+        t = t + self.orbit_axis.unsqueeze(0) * (k * self.lift_step * move.to(dtype)).unsqueeze(1)  # rise along the axis
         return torch.cat([t, R[:, :, 0], R[:, :, 1]], dim=1)
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         xyz, rgb = points[0, :, :3], points[0, :, 3:6]  # (N, 3) world, (N, 3) rgb01
         p0, _ = self.estimate_object(xyz, rgb)
-        F, target_seen = self.estimate_target(xyz, rgb)
-        p = self.sample(p0, self.path(p0, F))  # (T, 3)
+        F_obs, seen = self.estimate_target(xyz, rgb, p0)
+        # Memory: the newest estimate taken while the object could not hide the target (not
+        # down near it). Once inserted, the object covers most of the patch it was aimed at.
+        near = torch.all(torch.abs(p0[:2] - F_obs[:2]) < 2 * self.descend_box)
+        clear = seen & ~(near & (p0[2] < F_obs[2] + self.align_dz - 0.02))
+        self.mem_target.copy_(torch.where(clear, F_obs, self.mem_target))
+        self.has_mem.copy_(self.has_mem | clear)
+        F = torch.where(self.has_mem, self.mem_target, torch.where(seen, F_obs, self.nominal))
+        target_seen = self.has_mem | seen
+        start, wps = self.phase_start(p0, F)
+        p = self.sample(start, wps)  # (T, 3)
         obj = torch.cat([p, self.orientations(p, F)], dim=1)  # (T, 9)
         head = self.head(target_seen, points.dtype)  # (T, 9)
-        terminate = torch.sigmoid((self.tol - torch.linalg.vector_norm(F - p0)) / 0.004).reshape(1)
+        # placed: within tol in height and 2 tol sideways (the object estimate is noisier in xy)
+        err = torch.maximum(torch.abs(F[2] - p0[2]) / self.tol, torch.linalg.vector_norm(F[:2] - p0[:2]) / (2 * self.tol))
+        terminate = torch.sigmoid((1.0 - err) / 0.25).reshape(1)
         return obj.unsqueeze(0), head.unsqueeze(0), terminate
 
 

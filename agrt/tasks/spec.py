@@ -86,6 +86,8 @@ class PolicySpec(StrictModel):
     target_z_band_m: tuple[float, float]  # world z range of target points
     target_min_points: int = Field(default=25, ge=1)
     target_from_points_m: Vec3 = (0.0, 0.0, 0.0)  # target = (mean x, mean y, z0) + this; z0 below
+    target_width_m: float = Field(default=0.0, ge=0, le=0.5)  # y extent of the target patch (0: unknown)
+    target_x_quantile: float = Field(default=0.5, ge=0, le=1)  # of the target points' x (0.5: median)
     target_z_m: float  # world z of the target object centre
     nominal_target_m: Vec3  # the prior (used while the target is unseen)
     approach_m: Vec3  # stage-1 waypoint (world), reached before the target is needed
@@ -93,12 +95,14 @@ class PolicySpec(StrictModel):
     tilt_rad: float = 0.0  # rotation about the object x axis along the last segment (pour)
     speed_m_s: float = Field(default=0.08, gt=0, le=0.5)
     tol_m: float = Field(default=0.012, gt=0, le=0.1)
+    # below L within (|dx|, |dy|) of F: only descend (loose along a slot's depth, tight across it)
+    descend_box_m: tuple[float, float] = (0.025, 0.025)
     # Head search: orbit about an axis through a point radius_m ahead of the camera (head
     # frame), at rate_rad_s, while the target is unseen.
     orbit_axis_head: Vec3 = (0.0, 1.0, 0.0)
     orbit_radius_m: float = Field(default=0.4, gt=0, le=2.0)
     orbit_rate_rad_s: float = Field(default=0.5, gt=0, le=3.0)
-    orbit_lift_m_s: float = 0.0  # extra translation along the head's -y (image up) per second
+    orbit_lift_m_s: float = Field(default=0.0, ge=-0.3, le=0.3)  # translation along the axis, m/s
     crop_min_m: Vec3 = (-0.2, -0.4, -0.01)
     crop_max_m: Vec3 = (0.7, 0.5, 0.6)
 
