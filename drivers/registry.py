@@ -17,6 +17,9 @@ _REGISTRY: dict[str, type] = {}
 # kind -> module that registers it (imported on first lookup).
 KNOWN_MODULES: dict[str, str] = {
     "sim": "drivers.sim_arm",
+    "ur_rtde": "drivers.ur_rtde_arm",
+    "flexiv": "drivers.flexiv_arm",
+    "yam_can": "drivers.yam_arm",
 }
 
 

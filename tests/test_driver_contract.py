@@ -53,6 +53,9 @@ class DriverSpec:
     process: Callable[[BusConfig, Path], AbstractContextManager[list[str]]]
     teardown: Callable[[DriverBase], None] | None = None  # after driver.close(): stop the fake
     check_process_log: Callable[[Path], None] | None = None  # what a cleanly exited process left
+    # Measured positions of real hardware are quantized and servoed (YAM: 16-bit encoding, 0.38 mrad,
+    # plus the motors' own PD): tolerance of the tests that compare them; 0 = exact (simulator).
+    q_meas_tol_rad: float = 0.0
 
 
 def _sim_commands(driver: DriverBase, log_path: Path) -> dict:
@@ -268,7 +271,7 @@ def test_state_published_at_native_rate_and_starts_disabled(h):
     assert abs(now_ns() - recent[-1].t_ns) < 50e6  # measurement time, fresh
     st = h.last
     assert st.mode == "disabled" and st.last_applied_seq == -1
-    np.testing.assert_allclose(st.q_rad, h.robot.q_home_rad)
+    np.testing.assert_allclose(st.q_rad, h.robot.q_home_rad, atol=h.spec.q_meas_tol_rad)
 
 
 def test_disabled_driver_ignores_setpoints(ht):
@@ -295,7 +298,7 @@ def _track(h: Harness) -> None:
     dq_total[:2] = [0.1, -0.08]
     last = h.stream(cosine_move(q0, dq_total, 0.5), 0.65, deadline_s=0.1)  # ends with 0.15 s at the target
     st = h.wait_state(lambda s: s.last_applied_seq == last and s.mode != "tracking")
-    np.testing.assert_allclose(st.q_rad, q0 + dq_total, atol=1e-4)
+    np.testing.assert_allclose(st.q_rad, q0 + dq_total, atol=max(1e-4, h.spec.q_meas_tol_rad))
     assert st.clamps == 0
     log = h.commands()
     assert set(log["seq"][log["src"] == "setpoint"]) <= set(range(1, last + 1))
@@ -345,7 +348,7 @@ def test_setpoint_outside_limits_faults_without_motion(ht):
     assert "outside" in st.faults[0] and ht.robot.joint_names[2] in st.faults[0]
     ht.send(q0)  # a latched fault rejects everything until clear_fault
     st = ht.wait_state(lambda s: s.rejected >= 1)
-    np.testing.assert_allclose(st.q_rad, q0, atol=1e-12)
+    np.testing.assert_allclose(st.q_rad, q0, atol=max(1e-12, ht.spec.q_meas_tol_rad))
     assert st.last_applied_seq == -1
     rep = ht.control("clear_fault")
     assert rep.ok and rep.mode == "holding"
@@ -406,7 +409,7 @@ def test_silent_stream_trips_watchdog_decelerates_within_limits_and_holds(h):
     hold = log["q_cmd"][after & (log["src"] == "hold")]
     assert len(hold) >= 3
     np.testing.assert_allclose(hold, hold[-1:].repeat(len(hold), 0))  # holding still
-    np.testing.assert_allclose(h.last.q_rad, hold[-1], atol=1e-9)
+    np.testing.assert_allclose(h.last.q_rad, hold[-1], atol=max(1e-9, h.spec.q_meas_tol_rad))
 
 
 def test_estop_latches_until_clear_fault(ht):
