@@ -9,8 +9,10 @@ the YAM's home pose (left view at ``T_world_cam``, right view at ``T_world_cam @
 Estimators at their defaults (search range from fx * B / 0.3 m, explicit left-right check):
 SGBM 3-way, full SGBM, BM, and the tiny weight-free torch model of tools/build_tiny_stereo.py
 (max disparity sized to the resolution); plus 3-way variants: the matcher's internal
-left-right check, downscale 2, and nd 64 without left-right check (the facts/apis.md §6 set-up,
-a reference for how loaded the machine is). Timings wrap ``estimate()`` (grey conversion, matching, left-right check, depth)
+left-right check, with it two merged rows (``row_step=2``) and matching at most 700 px wide
+(the rig default's settings, here on the whole frame; tools/bench_perception.py adds the crop
+region), downscale 2, and nd 64 without left-right check (the facts/apis.md §6 set-up, a
+reference for how loaded the machine is). Timings wrap ``estimate()`` (grey conversion, matching, left-right check, depth)
 after one warm-up call, round-robin over the estimators. Validity: valid pixels / pixels with ground truth in [0.3, 2.0] m.
 Errors: |z - z_gt| over valid pixels with ground truth. Also importable: :func:`bench_depth`.
 """
@@ -114,6 +116,8 @@ def _estimators(width: int, fx_px: float, tmp: Path, device: str) -> dict[str, D
         "sgbm_3way": make_depth_estimator("sgbm", mode="3way", **rng),
         "sgbm_full": make_depth_estimator("sgbm", mode="sgbm", **rng),
         "sgbm_3way_internal_lr": make_depth_estimator("sgbm", mode="3way", lr_check="internal", **rng),
+        "sgbm_3way_int_rows2_w700": make_depth_estimator("sgbm", mode="3way", lr_check="internal", row_step=2,
+                                                         max_width_px=700, **rng),
         "sgbm_3way_down2": make_depth_estimator("sgbm", mode="3way", downscale=2, **rng),
         # the facts/apis.md §6 set-up (nd 64, no left-right check): compare with its 12.6 ms
         "sgbm_3way_nd64_nolr": make_depth_estimator("sgbm", num_disparities=64, lr_check=False, **rng),
@@ -139,12 +143,12 @@ def bench_depth(sizes=((672, 376), (1280, 720)), runs: int = 20, device: str = "
 
 
 def print_table(results: dict) -> None:
-    print(f"{'size':>9} {'estimator':<22} {'nd':>4} {'med ms':>8} {'p90 ms':>8} {'valid':>6} "
+    print(f"{'size':>9} {'estimator':<24} {'nd':>4} {'med ms':>8} {'p90 ms':>8} {'valid':>6} "
           f"{'med err mm':>10} {'p90 err mm':>10} {'>2cm %':>7}")
     for size, row in results.items():
         for name, r in row.items():
             nd = "-" if r["num_disparities"] is None else str(r["num_disparities"])
-            print(f"{size:>9} {name:<22} {nd:>4} {r['median_ms']:8.1f} {r['p90_ms']:8.1f} {r['valid_ratio']:6.1%} "
+            print(f"{size:>9} {name:<24} {nd:>4} {r['median_ms']:8.1f} {r['p90_ms']:8.1f} {r['valid_ratio']:6.1%} "
                   f"{r['median_err_mm']:10.2f} {r['p90_err_mm']:10.2f} {r['outliers_pct']:7.2f}")
 
 

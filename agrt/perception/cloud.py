@@ -1,6 +1,8 @@
 """Depth -> camera points -> world points -> crop -> voxel downsample -> policy input.
 
-All vectorised. Voxel downsampling packs integer voxel coordinates into one int64 key and
+All vectorised. :func:`backproject_in_box` is the hot path: back-projection fused with the
+crop, on a pixel region, world z first (the table below a crop box drops out before anything
+else is computed), float32 throughout. Voxel downsampling packs integer voxel coordinates into one int64 key and
 uses ``torch.unique`` (facts/apis.md §6: ~20x faster than ``np.unique(axis=0)``, which also
 holds the GIL for ~200 ms).
 """
@@ -43,6 +45,42 @@ def backproject(
     pts = np.stack([grid.xn[valid] * z, grid.yn[valid] * z, z], axis=1)
     cols = rgb[valid].astype(np.float32) * (1.0 / 255.0)
     return pts.astype(np.float32, copy=False), cols
+
+
+def backproject_in_box(
+    depth_m: np.ndarray, rgb: np.ndarray, grid: PixelGrid, T_world_cam: np.ndarray, box_min: np.ndarray,
+    box_max: np.ndarray, z_min_m: float, z_max_m: float, rows: slice = slice(None), cols: slice = slice(None),
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Pixels ``[rows, cols]`` with depth in ``(z_min_m, z_max_m)`` whose world point lies in the
+    box -> (world points (N, 3) float32, colours (N, 3) in [0, 1], valid pixels, pixels looked at).
+
+    The same points as :func:`backproject` then :func:`to_world_and_crop`, without building the
+    camera cloud: a world coordinate is ``z * (R_i . ray) + t_i`` and ``R_i . ray`` is a sum of a
+    per-column and a per-row term, so no (N, 3) product (and no BLAS, see to_world_and_crop)."""
+    if depth_m.shape != grid.xn.shape:
+        raise PerceptionError(f"depth shape {depth_m.shape} does not match the camera grid {grid.xn.shape}")
+    if rgb.shape[:2] != depth_m.shape or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise PerceptionError(f"rgb shape {rgb.shape} does not match depth {depth_m.shape} x 3")
+    R = T_world_cam[:3, :3].astype(np.float32)
+    t = T_world_cam[:3, 3].astype(np.float32)
+    u = grid.xn[0, cols]  # (w,) normalised x of the columns
+    v = grid.yn[rows, 0]  # (h,)
+    z = np.ascontiguousarray(depth_m[rows, cols])  # (h, w)
+    zw = z * (R[2, 0] * u[None, :] + (R[2, 1] * v + R[2, 2])[:, None]) + t[2]
+    valid = (z > z_min_m) & (z < z_max_m)
+    n_valid = int(np.count_nonzero(valid))
+    idx = np.flatnonzero(valid & (zw >= box_min[2]) & (zw <= box_max[2]))  # (M,) into the region
+    zs = z.ravel()[idx]
+    ri, ci = np.divmod(idx, z.shape[1])
+    xs, ys = u[ci] * zs, v[ri] * zs  # camera x, y
+    xw = R[0, 0] * xs + R[0, 1] * ys + R[0, 2] * zs + t[0]
+    yw = R[1, 0] * xs + R[1, 1] * ys + R[1, 2] * zs + t[1]
+    keep = (xw >= box_min[0]) & (xw <= box_max[0]) & (yw >= box_min[1]) & (yw <= box_max[1])
+    pw = np.stack([xw[keep], yw[keep], zw.ravel()[idx[keep]]], axis=1)
+    rr, cc = np.arange(depth_m.shape[0])[rows], np.arange(depth_m.shape[1])[cols]
+    pix = rr[ri[keep]] * depth_m.shape[1] + cc[ci[keep]]  # flat indices into the full image
+    cw = rgb.reshape(-1, 3)[pix].astype(np.float32) * np.float32(1.0 / 255.0)
+    return pw, cw, n_valid, z.size
 
 
 def to_world_and_crop(

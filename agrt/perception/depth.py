@@ -1,6 +1,6 @@
 """Stereo depth: a rectified :class:`StereoFrame` -> metric depth along the optical axis.
 
-One interface, :class:`DepthEstimator` (``estimate(frame) -> DepthResult``), three kinds:
+One interface, :class:`DepthEstimator` (``estimate(frame, roi=None) -> DepthResult``), three kinds:
 
 - ``sgbm`` (:class:`SgbmEstimator`, the default): OpenCV semi-global matching. ``mode="3way"``
   is 2-3x faster than full ``"sgbm"`` at the same accuracy (facts/apis.md §6); ``"hh"`` is the
@@ -16,6 +16,10 @@ Every result is at the frame's full resolution; invalid pixels have ``depth_m = 
 ``disparity_px = 0`` and ``valid = False``. A pixel is valid only if the matcher produced a
 disparity, it passes the left-right check (when enabled), its right-view match lies inside the
 image (``u - d >= 0``), and its depth lies in ``[min_depth_m, max_depth_m]``.
+
+Speed (tools/bench_perception.py): the OpenCV matchers take a region (the policy's crop box in
+the image, agrt.perception.roi) and match only there, and can merge row pairs (``row_step``)
+and cap the matching width (``max_width_px``); the rig default uses both.
 
 Threads: the OpenCV matchers use OpenCV's pool, sized by ``cv2.setNumThreads`` (the process-wide
 setting, 2 = all cores here); estimators never change it. ``3way`` scales with threads, full
@@ -45,6 +49,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from agrt.config.load import StrictModel, format_validation_error
 from agrt.errors import ConfigError, PerceptionError, PolicyError
+from agrt.perception.roi import DepthRoi
 from agrt.perception.stereo import StereoFrame
 from agrt.policy.loader import check_pt2_pickle_free, load_program, serialize_program, resolve_device
 from agrt.policy.metadata import METADATA_ENTRY, content_hash_of, open_archive
@@ -76,8 +81,10 @@ class DepthEstimator(abc.ABC):
     kind: str = ""
 
     @abc.abstractmethod
-    def estimate(self, frame: StereoFrame) -> DepthResult:
-        """Depth of ``frame`` (validated first). Raises PerceptionError on a malformed frame."""
+    def estimate(self, frame: StereoFrame, roi: DepthRoi | None = None) -> DepthResult:
+        """Depth of ``frame`` (validated first). Raises PerceptionError on a malformed frame.
+        ``roi``: where depth is needed (the policy's crop box in the image); an estimator may skip
+        pixels outside it (they are then invalid), or ignore it."""
 
 
 # ---------------------------------------------------------------- shared helpers
@@ -136,7 +143,7 @@ def _ms(t0: float) -> float:
 
 
 class _OpenCvEstimator(DepthEstimator):
-    """Grey conversion, optional downscale, matching, left-right check, depth.
+    """Grey conversion, working resolution, matching, left-right check, depth.
 
     Left-right check (``lr_check=True``): the right-view disparity comes from
     ``cv2.ximgproc.createRightMatcher`` when OpenCV contrib is installed (opencv-python-headless
@@ -147,22 +154,39 @@ class _OpenCvEstimator(DepthEstimator):
     check instead (nearly free, slightly weaker); ``False`` disables it. Pixels whose
     disparities disagree by more than 1 px are invalid.
 
-    Downscale ``s``: both images are shrunk by ``s`` (INTER_AREA), matched, and the disparity is
-    multiplied by ``W / w_small`` and enlarged back with nearest-neighbour interpolation (no
-    blending of foreground and background across depth edges).
+    Working resolution: both images are shrunk (INTER_AREA) by ``s = max(downscale,
+    ceil(W / max_width_px))`` in x and ``s * row_step`` in y, matched, and the disparity is
+    multiplied by the x ratio and enlarged back with nearest-neighbour interpolation (no blending
+    of foreground and background across depth edges). Rows of a rectified pair are epipolar
+    lines, so ``row_step = 2`` merges row pairs without touching the horizontal (disparity)
+    precision and halves the matching work.
+
+    Region (``estimate(frame, roi)``, a :class:`~agrt.perception.roi.DepthRoi`): only its rows
+    and columns are matched (plus context rows for the matcher's window, and on the left the
+    search range, so that the region's pixels see their full range); pixels outside are
+    invalid. The disparity search range is never narrowed to the region's depth: measured on
+    the rig scene, a surface whose true disparity lies outside a narrowed range comes back with
+    a confident wrong disparity inside it (34-54 % of the valid pixels for a 15-20 cm range, not
+    only on the range's edge), i.e. as a point at a wrong depth that may lie in the crop box.
     """
 
-    def __init__(self, num_disparities, min_depth_m, max_depth_m, lr_check, downscale):
+    def __init__(self, num_disparities, min_depth_m, max_depth_m, lr_check, downscale,
+                 max_width_px=None, row_step=1):
         _check_range(min_depth_m, max_depth_m)
         _check_downscale(downscale)
         if num_disparities is not None and (num_disparities < 16 or num_disparities % 16):
             raise ConfigError(f"num_disparities must be a positive multiple of 16, got {num_disparities}")
         if lr_check not in (True, False, "internal"):
             raise ConfigError(f"lr_check must be True, False or 'internal', got {lr_check!r}")
+        if max_width_px is not None and not (isinstance(max_width_px, int) and max_width_px >= 64):
+            raise ConfigError(f"max_width_px must be null or an integer >= 64 (px), got {max_width_px!r}")
+        if not isinstance(row_step, int) or not 1 <= row_step <= 4:
+            raise ConfigError(f"row_step must be an integer in [1, 4], got {row_step!r}")
         self.num_disparities = num_disparities  # None: from fx * B / min_depth_m per frame
         self.min_depth_m, self.max_depth_m = float(min_depth_m), float(max_depth_m)
         self.lr_check, self.downscale = lr_check, downscale
-        self._matchers: dict[int, tuple] = {}  # nd -> (left matcher, right matcher or None)
+        self.max_width_px, self.row_step = max_width_px, row_step
+        self._matchers: dict[int, tuple] = {}  # nd -> (left matcher, right matcher or None, contrib)
         self._lock = threading.Lock()
 
     @abc.abstractmethod
@@ -182,42 +206,67 @@ class _OpenCvEstimator(DepthEstimator):
             self._matchers[nd] = (left, right, contrib)
         return self._matchers[nd]
 
+    def scale_for(self, width_px: int) -> int:
+        """Horizontal shrink factor of the working resolution for a frame this wide."""
+        s = self.downscale
+        if self.max_width_px is not None:
+            s = max(s, -(-width_px // self.max_width_px))
+        return s
+
     def search_range(self, frame: StereoFrame) -> int:
-        """Disparities searched at the working (downscaled) resolution for this frame."""
+        """Disparities searched at the working resolution for this frame."""
         if self.num_disparities is not None:
             return self.num_disparities
-        return disparities_for_range(frame.K[0, 0] / self.downscale, frame.baseline_m, self.min_depth_m)
+        return disparities_for_range(frame.K[0, 0] / self.scale_for(frame.shape[1]), frame.baseline_m,
+                                     self.min_depth_m)
 
-    def estimate(self, frame: StereoFrame) -> DepthResult:
+    def estimate(self, frame: StereoFrame, roi: DepthRoi | None = None) -> DepthResult:
+        """Depth of ``frame`` at full resolution; with ``roi`` only inside it (see the class)."""
         frame.validate()
         t0 = time.perf_counter()
         h, w = frame.shape
-        gl = cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY)  # (H, W) uint8
-        gr = cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY)
-        if self.downscale > 1:
-            size = (max(16, round(w / self.downscale)), max(16, round(h / self.downscale)))
-            gl = cv2.resize(gl, size, interpolation=cv2.INTER_AREA)
-            gr = cv2.resize(gr, size, interpolation=cv2.INTER_AREA)
+        sx = self.scale_for(w)
+        sy, nd = sx * self.row_step, self.search_range(frame)
+        r0, r1, c0, c1 = (0, h, 0, w) if roi is None else (roi.row0, roi.row1, roi.col0, roi.col1)
+        pad = (getattr(self, "block_size", 5) // 2 + 4) * sy  # context rows: window and aggregation
+        ra = max(0, r0 - pad) // sy * sy  # the working rows start on the sy grid
+        rb = ra + (min(h, r1 + pad) - ra) // sy * sy  # rows short of a whole working row stay invalid
+        ca = max(0, c0 - nd * sx)  # the right view's match of column c0 lies up to nd px further left
+        gl, gr = self._working_pair(frame, ra, rb, ca, c1, sx, sy)
         timings = {"prepare": _ms(t0)}
-        nd = self.search_range(frame)
         if nd >= gl.shape[1]:
             raise PerceptionError(f"camera '{frame.camera}': disparity search range {nd} px is not narrower than "
                                   f"the {gl.shape[1]} px wide image; raise min_depth_m or lower downscale")
         try:
             with self._lock:
-                disp, ok = self._match(gl, gr, nd, timings)
+                disp_w, ok = self._match(gl, gr, nd, timings)
         except cv2.error as e:  # e.g. a search range wider than the image
             raise PerceptionError(f"camera '{frame.camera}' frame {frame.seq}: {self.kind} matching failed on "
                                   f"{gl.shape[1]}x{gl.shape[0]} with {nd} disparities: {e.err}") from None
-        t2 = time.perf_counter()
-        if self.downscale > 1:
-            disp *= np.float32(w / gl.shape[1])
-            disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_NEAREST)
-            ok = cv2.resize(ok.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
-        depth, valid, disp = finish_depth(disp, ok, frame.K[0, 0], frame.baseline_m, self.min_depth_m, self.max_depth_m)
-        timings["depth"] = _ms(t2)
+        t1 = time.perf_counter()
+        fb_px_m = frame.K[0, 0] / sx * frame.baseline_m  # working-resolution pixels x metres
+        dep_w, val_w, disp_w = finish_depth(disp_w, ok, fb_px_m, 1.0, self.min_depth_m, self.max_depth_m)
+        disp_w *= np.float32((c1 - ca) / gl.shape[1])  # working -> full-resolution pixels
+        size = (c1 - ca, rb - ra)
+        if (ra, rb, ca, c1) == (0, h, 0, w):  # the whole frame: no pasting into a larger image
+            depth, valid, disp = (_enlarge(x, sx, sy, size) for x in (dep_w, val_w, disp_w))
+        else:
+            depth, valid, disp = np.zeros((h, w), np.float32), np.zeros((h, w), bool), np.zeros((h, w), np.float32)
+            rows = slice(r0, min(r1, rb))
+            for dst, src in zip((depth, valid, disp), (dep_w, val_w, disp_w)):
+                dst[rows, c0:c1] = _enlarge(src, sx, sy, size)[r0 - ra:rows.stop - ra, c0 - ca:]
+        timings["depth"] = _ms(t1)
         timings["total"] = _ms(t0)
         return DepthResult(depth, valid, disp, timings)
+
+    def _working_pair(self, frame, ra, rb, ca, cb, sx, sy) -> tuple[np.ndarray, np.ndarray]:
+        """Grey images of full-frame rows [ra, rb) x cols [ca, cb) at the working resolution."""
+        size = (max(1, round((cb - ca) / sx)), (rb - ra) // sy)
+        out = []
+        for img in (frame.left, frame.right):
+            g = cv2.cvtColor(img[ra:rb, ca:cb], cv2.COLOR_RGB2GRAY)
+            out.append(cv2.resize(g, size, interpolation=cv2.INTER_AREA) if (sx, sy) != (1, 1) else g)
+        return out[0], out[1]
 
     def _match(self, gl, gr, nd: int, timings: dict) -> tuple[np.ndarray, np.ndarray]:
         left, right, contrib = self._matcher_pair(nd)
@@ -237,6 +286,17 @@ class _OpenCvEstimator(DepthEstimator):
         return disp, ok
 
 
+def _enlarge(x: np.ndarray, sx: int, sy: int, size: tuple[int, int]) -> np.ndarray:
+    """Working-resolution map -> ``size`` (w, h) by nearest neighbour (rows repeated if sx = 1)."""
+    if (sx, sy) == (1, 1):
+        return x
+    if sx == 1 and x.shape[1] == size[0] and x.shape[0] * sy == size[1]:
+        return np.repeat(x, sy, axis=0)
+    u8 = x.dtype == bool
+    y = cv2.resize(x.view(np.uint8) if u8 else x, size, interpolation=cv2.INTER_NEAREST)
+    return y.view(bool) if u8 else y
+
+
 class SgbmEstimator(_OpenCvEstimator):
     """OpenCV semi-global matching (``cv2.StereoSGBM``) on the grey pair.
 
@@ -249,8 +309,8 @@ class SgbmEstimator(_OpenCvEstimator):
     def __init__(self, num_disparities: int | None = None, block_size: int = 5, mode: str = "3way",
                  min_depth_m: float = 0.3, max_depth_m: float = 2.0, uniqueness: int = 10,
                  speckle_window: int = 100, speckle_range: int = 2, lr_check: bool | str = True,
-                 downscale: int = 1):
-        super().__init__(num_disparities, min_depth_m, max_depth_m, lr_check, downscale)
+                 downscale: int = 1, max_width_px: int | None = None, row_step: int = 1):
+        super().__init__(num_disparities, min_depth_m, max_depth_m, lr_check, downscale, max_width_px, row_step)
         if mode not in SGBM_MODES:
             raise ConfigError(f"SGBM mode must be one of {sorted(SGBM_MODES)}, got {mode!r}")
         if block_size < 1 or block_size % 2 == 0 or block_size > 11:
@@ -275,8 +335,9 @@ class BmEstimator(_OpenCvEstimator):
     def __init__(self, num_disparities: int | None = None, block_size: int = 15,
                  min_depth_m: float = 0.3, max_depth_m: float = 2.0, uniqueness: int = 15,
                  texture_threshold: int = 10, speckle_window: int = 100, speckle_range: int = 2,
-                 lr_check: bool | str = True, downscale: int = 1):
-        super().__init__(num_disparities, min_depth_m, max_depth_m, lr_check, downscale)
+                 lr_check: bool | str = True, downscale: int = 1, max_width_px: int | None = None):
+        # no row_step: merged rows left BM 22 % valid pixels instead of 73 % on the rig scene
+        super().__init__(num_disparities, min_depth_m, max_depth_m, lr_check, downscale, max_width_px)
         if block_size < 5 or block_size % 2 == 0 or block_size > 51:
             raise ConfigError(f"BM block_size must be odd in [5, 51], got {block_size}")
         self.block_size, self.uniqueness, self.texture_threshold = block_size, uniqueness, texture_threshold
@@ -289,9 +350,6 @@ class BmEstimator(_OpenCvEstimator):
         m.setSpeckleWindowSize(self.speckle_window)
         m.setSpeckleRange(self.speckle_range)
         return m
-
-
-
 
 # ---------------------------------------------------------------- learned stereo: file contract
 
@@ -570,7 +628,8 @@ class TorchStereoEstimator(DepthEstimator):
         x = torch.from_numpy(np.ascontiguousarray(img)).to(self.device)  # (h, w, 3) uint8
         return x.permute(2, 0, 1).unsqueeze(0).to(torch.float32) * self._gain - self._offset  # (1, 3, h, w)
 
-    def estimate(self, frame: StereoFrame) -> DepthResult:
+    def estimate(self, frame: StereoFrame, roi: DepthRoi | None = None) -> DepthResult:
+        """Depth of the whole frame; ``roi`` is ignored (the network sees the whole pair)."""
         frame.validate()
         t0 = time.perf_counter()
         (H, W), max_d = frame.shape, self.metadata.output.max_disparity_px

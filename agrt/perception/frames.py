@@ -75,11 +75,13 @@ class RgbdBusInput(FrameInput):
 
 
 class StereoDepthInput(FrameInput):
-    """A stereo source followed by a depth estimator (timed per stage)."""
+    """A stereo source followed by a depth estimator (timed per stage). ``roi_for(frame) ->
+    DepthRoi | None`` (set by the runtime) bounds where depth is computed; None: everywhere."""
 
-    def __init__(self, source: StereoSource, estimator):
+    def __init__(self, source: StereoSource, estimator, roi_for=None):
         self.source = source
         self.estimator = estimator
+        self.roi_for = roi_for
 
     def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
         t0 = time.perf_counter()
@@ -89,7 +91,7 @@ class StereoDepthInput(FrameInput):
             if fr.t_exposure_ns > exposed_after_ns:
                 break
         t1 = time.perf_counter()
-        d = self.estimator.estimate(fr)
+        d = self.estimator.estimate(fr, self.roi_for(fr) if self.roi_for is not None else None)
         t2 = time.perf_counter()
         valid = float(np.count_nonzero(d.valid)) / d.valid.size
         stats = {"stereo_wait_ms": (t1 - t0) * 1e3, "depth_ms": (t2 - t1) * 1e3, "valid_ratio": valid}

@@ -47,7 +47,9 @@ class RobotPointFilter:
     def keep_mask(self, pts_world: np.ndarray, q_by_role: dict[str, np.ndarray],
                   keep_boxes: list[tuple[np.ndarray, tuple]] = ()) -> np.ndarray:
         """``keep_boxes``: (T_world_box, size_m) regions kept even inside a robot shape, e.g. the
-        grasped object, which sits between the gripper's fingers."""
+        grasped object, which sits between the gripper's fingers. They are inflated by the same
+        margin: stereo noise puts half the points of a thin object (a 12 mm slice) outside its
+        exact box, and those inside the gripper's inflated shape would vanish."""
         keep = np.ones(len(pts_world), dtype=bool)
         for role, q in q_by_role.items():
             poses = self.kin[role].link_poses(q)  # (L, 4, 4) world
@@ -55,7 +57,7 @@ class RobotPointFilter:
                 p = _apply(inv_T(poses[i] @ s.T_link_shape), pts_world)
                 keep &= ~_inside(s.kind, p, s, self.margin_m)
         for T_world_box, size in keep_boxes:
-            keep |= _inside("box", _apply(inv_T(T_world_box), pts_world), _Box(size), 0.0)
+            keep |= _inside("box", _apply(inv_T(T_world_box), pts_world), _Box(size), self.margin_m)
         return keep
 
 

@@ -1,4 +1,8 @@
-"""One frame + the neck's joint state at exposure time -> the policy's world point cloud."""
+"""One frame + the neck's joint state at exposure time -> the policy's world point cloud.
+
+Only the image region that can see the crop box is looked at (:mod:`agrt.perception.roi`); the
+same region, from :meth:`WorldCloudBuilder.depth_roi`, bounds the stereo matcher's work.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +13,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agrt.errors import PerceptionError
-from agrt.perception.cloud import PixelGrid, backproject, subsample, to_world_and_crop, voxel_downsample
+from agrt.perception.cloud import PixelGrid, backproject_in_box, subsample, voxel_downsample
+from agrt.perception.roi import ROI_MARGIN_M, DepthRoi, crop_roi
+
+# The depth step computes its region from the neck state known when the frame arrives (held up
+# to 20 ms past the newest sample); the cloud later uses the state interpolated at exposure. At
+# the head-speed gates (0.5 m/s, 1.5 rad/s) 20 ms moves a point 0.8 m away by ~3.4 cm, so the
+# depth region gets this margin, the cloud's own region ROI_MARGIN_M: the latter lies inside.
+DEPTH_ROI_MARGIN_M = 0.05
 
 
 @dataclass
@@ -24,6 +35,10 @@ class CloudSpec:
     min_valid_ratio: float = 0.05  # depth quality gate: fraction of pixels with depth
     fuse_frames: int = 1  # world clouds of the last K frames are merged before voxelisation
     fuse_max_age_s: float = 1.0  # older frames never enter a fused cloud
+    # Back-projection samples every s-th pixel, s = ceil(width / cloud_width_px): a 1280 px frame
+    # is sampled as densely as a 672 px (ZED VGA) one, whose pixels at 0.8 m (2.2 mm) are already
+    # under half a 5 mm voxel; its depth is matched at that width anyway (rig depth max_width_px).
+    cloud_width_px: int = 700
 
 
 @dataclass
@@ -73,22 +88,47 @@ class WorldCloudBuilder:
             self._grid, self._grid_key = PixelGrid.from_K(K, w, h), key
         return self._grid
 
+    def depth_roi(self, K: np.ndarray, width: int, height: int, q_neck_rad: np.ndarray,
+                  margin_m: float = DEPTH_ROI_MARGIN_M) -> DepthRoi:
+        """The image region (pixels) that can see the crop box, inflated by
+        ``margin_m``, from the camera pose at ``q_neck_rad``: what the depth step must cover.
+        QualityGateError when none can: the step is skipped."""
+        return self._roi(K, width, height, self.fk_neck(q_neck_rad) @ self.T_pflange_cam, margin_m)
+
+    def _roi(self, K: np.ndarray, width: int, height: int, T_world_cam: np.ndarray,
+             margin_m: float = ROI_MARGIN_M) -> DepthRoi:
+        roi = crop_roi(K, width, height, T_world_cam, self.spec.crop_min_m, self.spec.crop_max_m,
+                       self.z_min_m, self.z_max_m, margin_m)
+        if roi is None:
+            lo, hi = np.round(self.spec.crop_min_m, 3).tolist(), np.round(self.spec.crop_max_m, 3).tolist()
+            raise QualityGateError(f"crop box {lo}..{hi} m (world) is not in view: no pixel of the "
+                                   f"{width}x{height} camera sees it at depths {self.z_min_m}..{self.z_max_m} m")
+        return roi
+
     def build(self, t_obs_ns: int, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
               q_neck_rad: np.ndarray, point_filter=None) -> Observation:
         """``point_filter(points_world (N, 3)) -> keep (N,)``: e.g. removal of points on the
-        robots at the exposure time (agrt.perception.robot_filter)."""
+        robots at the exposure time (agrt.perception.robot_filter). Raises QualityGateError
+        (a skipped step) when the crop box is out of view or the depth or points are too few."""
         t0 = time.perf_counter()
         T_world_pflange = self.fk_neck(q_neck_rad)
         T_world_cam = T_world_pflange @ self.T_pflange_cam
         h, w = depth_m.shape
-        pts_c, cols = backproject(depth_m, rgb, self._grid_for(K, w, h), self.z_min_m, self.z_max_m)
-        valid_ratio = len(pts_c) / float(h * w)
+        if rgb.shape[:2] != (h, w):
+            raise PerceptionError(f"rgb shape {rgb.shape} does not match depth {depth_m.shape} x 3")
+        roi = self._roi(K, w, h, T_world_cam)
+        s = max(1, -(-w // self.spec.cloud_width_px))
+        rows, cols = slice(roi.row0, roi.row1, s), slice(roi.col0, roi.col1, s)
+        pw, cw, n_valid, n_px = backproject_in_box(depth_m, rgb, self._grid_for(K, w, h), T_world_cam,
+                                                    self.spec.crop_min_m, self.spec.crop_max_m,
+                                                    self.z_min_m, self.z_max_m, rows, cols)
+        valid_ratio = n_valid / float(max(1, n_px))  # over the pixels that can see the crop box
         t1 = time.perf_counter()
         if valid_ratio < self.spec.min_valid_ratio:
             raise QualityGateError(
-                f"depth validity {valid_ratio:.1%} below the gate {self.spec.min_valid_ratio:.0%}"
+                f"depth validity {valid_ratio:.1%} (of the {n_px} sampled pixels that can see the crop box) "
+                f"below the gate {self.spec.min_valid_ratio:.0%}"
             )
-        pw, cw = to_world_and_crop(pts_c, cols, T_world_cam, self.spec.crop_min_m, self.spec.crop_max_m)
         n_crop = len(pw)
         if point_filter is not None and n_crop:
             keep = point_filter(pw)
@@ -103,10 +143,27 @@ class WorldCloudBuilder:
                 f"only {len(pv)} points left in the crop box after voxelisation; the policy needs "
                 f">= {self.spec.min_points}"
             )
-        points = np.concatenate([pv, cv], axis=1).astype(np.float32)
+        points = np.concatenate([pv, cv], axis=1).astype(np.float32, copy=False)
         stats = {"valid_ratio": valid_ratio, "n_crop": float(n_crop), "n_robot_removed": float(n_crop - n_kept),
-                 "n_fused_frames": float(self._n_fused),
-                 "n_points": float(len(points)),
+                 "n_fused_frames": float(self._n_fused), "n_points": float(len(points)),
+                 "roi_fraction": (roi.shape[0] * roi.shape[1]) / float(h * w), "pixel_step": float(s),
                  "backproject_ms": (t1 - t0) * 1e3, "crop_voxel_ms": (t2 - t1) * 1e3}
         return Observation(t_obs_ns, points, T_world_cam, T_world_pflange @ self.T_pflange_head,
                            np.asarray(q_neck_rad, float), stats)
+
+
+def depth_roi_for_frames(builder: WorldCloudBuilder, history, latency_s: float):
+    """``roi_for(frame) -> DepthRoi | None`` for :class:`agrt.perception.frames.StereoDepthInput`:
+    the region of the crop box at the neck state of the frame's exposure in ``history``
+    (JointStateHistory). None (the whole frame) when that state is not known yet or the box is
+    out of view: the cloud step then decides, with its own error, and no depth is guessed."""
+
+    def roi_for(frame):
+        h, w = frame.shape
+        try:
+            q = history.at(frame.t_exposure_ns - int(latency_s * 1e9))
+            return builder.depth_roi(frame.K, w, h, q)
+        except PerceptionError:
+            return None
+
+    return roi_for

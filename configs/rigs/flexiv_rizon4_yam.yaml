@@ -33,8 +33,11 @@ camera:
 depth:
   kind: sgbm
   # 3-way SGBM with OpenCV's internal left-right check: as accurate as the explicit check at
-  # about half the cost (tools/bench_depth.py).
-  params: {mode: 3way, lr_check: internal, min_depth_m: 0.25, max_depth_m: 1.5}
+  # about half the cost (tools/bench_depth.py). Row pairs merged (row_step 2: half the matching
+  # work, disparity precision is horizontal) and frames wider than 700 px matched at half width:
+  # 2.9 mm median world error at 0.5-0.8 m at VGA and 720p (2.6 / 1.4 mm without);
+  # tools/bench_perception.py.
+  params: {mode: 3way, lr_check: internal, min_depth_m: 0.25, max_depth_m: 1.5, max_width_px: 700, row_step: 2}
 spheres:
   radius_m: 0.02
   colour_rgb: [1.0, 0.45, 0.0]
