@@ -259,6 +259,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--serial", help="robot serial number, e.g. Rizon4-123456 (else driver.params.robot_sn)")
     ap.add_argument("--gripper-name", help="gripper name as in Elements (else driver.params.gripper_name)")
     ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
+    ap.add_argument("--stall-stop-s", type=float,
+                    help="no command sent this long while moving: Stop() and fault (default 0.1 s; the fake "
+                         "on a loaded host needs ~0.3)")
     ap.add_argument("--rt-priority", type=int, help="SCHED_FIFO priority of the servo thread (0: off)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
     ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
@@ -274,7 +277,8 @@ def build(args: argparse.Namespace) -> FlexivArmDriver:
     over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
     bus = BusConfig(**{**rig.bus.model_dump(), **over})
     params = {"robot_sn": args.serial, "gripper_name": args.gripper_name,
-              "setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": args.rt_priority}
+              "setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": args.rt_priority,
+              "stall_stop_s": args.stall_stop_s}
     return FlexivArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None})
 
 

@@ -114,6 +114,7 @@ class URRtdeDriver(DriverBase):
             self._check_start_conditions()
             self._dash = dashboard_client.DashboardClient(self.host)
             self._dash.connect(int(self.hw_params["connect_timeout_s"] * 1000))
+            self._stop_leftover_script()
             self._ctl = rtde_control.RTDEControlInterface(self.host, self.frequency_hz)
             self._script_expected = True  # the constructor uploaded the control script and saw it run
             if self.has_gripper:
@@ -127,6 +128,23 @@ class URRtdeDriver(DriverBase):
                 raise
             raise DriverError(f"{self.where}: connecting to the UR at {self.host} failed: "
                               f"{type(e).__name__}: {e}") from None
+
+    def _stop_leftover_script(self, timeout_s: float = 2.0) -> None:
+        """A driver that died (SIGKILL, crash) leaves its control script PLAYING, holding the arm.
+        ur_rtde's constructor would kill it with stopScript and a dashboard ``stop`` back to back
+        and throw when the script already ended in between (the controller then answers "Failed
+        to execute: stop"); so end it here through the dashboard and wait until it is STOPPED."""
+        if self._rx.getRuntimeState() != PLAYING:
+            return
+        log.warning("%s: a control script is still running on %s (a previous driver died?); stopping it",
+                    self.where, self.host)
+        try:
+            self._dash.stop()
+        except RuntimeError as e:  # it ended by itself meanwhile: fine, checked below
+            log.info("%s: dashboard stop: %s", self.where, e)
+        self._wait(lambda: self._rx.getRuntimeState() != PLAYING, timeout_s,
+                   f"{self.where}: the leftover control script on {self.host} did not stop within {timeout_s} s "
+                   "(dashboard 'stop'); stop the program on the pendant")
 
     def _check_start_conditions(self) -> None:
         rx = self._rx
@@ -302,6 +320,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--host", help="UR controller address (default: the robot file's driver.params.host)")
     ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
     ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
+    ap.add_argument("--stale-data-s", type=float,
+                    help="RTDE data older than this latches a fault (default 0.05 s; the Python fake on a "
+                         "loaded host needs ~0.3)")
     ap.add_argument("--rt-priority", type=int, help="SCHED_FIFO priority of the servo thread (0: off)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
     ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
@@ -317,7 +338,8 @@ def build(args: argparse.Namespace) -> URRtdeDriver:
     over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
     bus = BusConfig(**{**rig.bus.model_dump(), **over})
     params = {"host": args.host, "setpoint_timeout_s": args.setpoint_timeout_s,
-              "state_rate_hz": args.state_rate_hz, "realtime_priority": args.rt_priority}
+              "state_rate_hz": args.state_rate_hz, "realtime_priority": args.rt_priority,
+              "stale_data_s": args.stale_data_s}
     return URRtdeDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None})
 
 

@@ -379,6 +379,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--udp-port", type=int, help="udp_multicast port (simulated motors)")
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands (drivers.sim_log layout)")
     ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
+    ap.add_argument("--feedback-timeout-s", type=float,
+                    help="a motor request unanswered this long latches a fault (default 0.05 s; the simulated "
+                         "bus in another process on a loaded host needs ~0.25)")
     ap.add_argument("--rt-priority", type=int, help=f"SCHED_FIFO priority of the servo thread (default "
                                                     f"{DEFAULT_RT_PRIORITY}; 0: off)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
@@ -396,7 +399,7 @@ def build(args: argparse.Namespace) -> YamArmDriver:
     bus = BusConfig(**{**rig.bus.model_dump(), **over})
     rt = args.rt_priority if args.rt_priority is not None else DEFAULT_RT_PRIORITY
     params = {"setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": rt, "interface": args.interface,
-              "channel": args.channel, "udp_port": args.udp_port}
+              "channel": args.channel, "udp_port": args.udp_port, "feedback_timeout_s": args.feedback_timeout_s}
     return YamArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None}, log_path=args.log)
 
 
