@@ -15,6 +15,7 @@ from pathlib import Path
 
 from agrt.config import load_rig
 from agrt.config.load import REPO_ROOT
+from agrt.errors import AgrtError
 from agrt.runtime.assemble import build_arms, build_scene
 from agrt.runtime.episode import load_report
 from agrt.runtime.verify import collisions_in_log
@@ -66,17 +67,27 @@ def run_episode(task, robot: str, policy_path: Path, seed: int, ep_dir: Path, ba
     rig = load_rig(rig_path)
     kin = build_arms(rig)
     report = load_report(ep_dir / "report.json")
-    track = object_track(ep_dir, rig, kin)
-    hits = contacts(track, scene, rig.task.object_size_m)
-    stages = evaluate_stages(task, scene, track, hits)
-    arm_hits = collisions_in_log(ep_dir, build_scene(rig, kin))
     result = {"seed": seed, "scene": scene.summary(), "exit_code": code, "wall_s": round(wall_s, 1),
-              "outcome": report["outcome"], "reason": report["reason"], "stages": stages,
-              "failure": classify(report, stages), "object_contacts": hits[:5], "arm_collisions": arm_hits[:5],
+              "outcome": report["outcome"], "reason": report["reason"],
               "chunks": {k: report[k] for k in ("chunks_executed", "chunks_clipped", "chunks_rejected")},
               "rejections": report["rejections"][-3:], "skipped": report["skipped"], "latency_ms": report["latency"]}
+    track = None
+    try:
+        track = object_track(ep_dir, rig, kin)
+        if len(track.t_ns) == 0:
+            raise AgrtError(f"{ep_dir / 'manip.jsonl'}: no command was logged")
+        hits = contacts(track, scene, rig.task.object_size_m)
+        stages = evaluate_stages(task, scene, track, hits)
+        arm_hits = collisions_in_log(ep_dir, build_scene(rig, kin))
+        result.update(stages=stages, failure=classify(report, stages), object_contacts=hits[:5],
+                      arm_collisions=arm_hits[:5])
+    except (AgrtError, OSError, ValueError, KeyError) as e:  # a run without usable logs is a failed episode
+        stages = [{"name": st.name, "reached": False, "t_s": None, "why_not": "no simulator log"} for st in task.stages]
+        result.update(stages=stages, failure=f"no ground truth ({type(e).__name__}: {e})"[:160], object_contacts=[],
+                      arm_collisions=[])
     title = f"{task.name} {robot} seed {seed}: {result['failure']}"
-    result["picture"] = str(episode_picture(ep_dir / "picture.png", rig, kin, track, scene, stages, title))
+    if track is not None and len(track.t_ns):
+        result["picture"] = str(episode_picture(ep_dir / "picture.png", rig, kin, track, scene, stages, title))
     return result
 
 

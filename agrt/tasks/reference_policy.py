@@ -61,9 +61,11 @@ class TaskPolicy(nn.Module):
         self.register_buffer("orbit_centre", torch.tensor([0.0, 0.0, p.orbit_radius_m]))
         self.z_lo, self.z_hi = float(p.target_z_band_m[0]), float(p.target_z_band_m[1])
         self.target_z, self.align_dz = float(p.target_z_m), float(p.align_dz_m)
+        self.safe_z: float | None = None if p.safe_z_m is None else float(p.safe_z_m)
         self.min_target = int(p.target_min_points)
         self.x_quantile = float(p.target_x_quantile)
         self.target_width = float(p.target_width_m)
+        self.target_top = float(p.target_top_m)
         self.register_buffer("descend_box", torch.tensor(p.descend_box_m, dtype=torch.float32))
         self.half_h = float(o.size_m[2]) / 2
         self.tilt = float(p.tilt_rad)
@@ -104,6 +106,8 @@ class TaskPolicy(nn.Module):
         pts = xyz[m]
         if int(pts.shape[0]) < self.min_target:
             return self.nominal, torch.tensor(False)
+        if self.target_top > 0.0:  # a cup: its rim and top, not the side faces the camera also sees
+            pts = pts[pts[:, 2] > torch.quantile(pts[:, 2], 0.98) - self.target_top]
         x = torch.quantile(pts[:, 0], self.x_quantile)
         y = pts[:, 1].median()
         if self.target_width > 0.0:
@@ -124,7 +128,7 @@ class TaskPolicy(nn.Module):
         L = F + torch.tensor([0.0, 0.0, self.align_dz], dtype=F.dtype)
         near = torch.all(torch.abs(p0[:2] - F[:2]) < self.descend_box)
         descending = near & (p0[2] < L[2] - 0.02)
-        safe = p0[2] >= L[2] - 0.02
+        safe = p0[2] >= (L[2] - 0.02 if self.safe_z is None else self.safe_z)
         via_a = torch.stack([self.approach, L, F])
         via_l = torch.stack([L, L, F])
         down = torch.stack([F, F, F])

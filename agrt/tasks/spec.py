@@ -74,7 +74,7 @@ class StageSpec(StrictModel):
     dz_m: float = Field(default=1.0, gt=0, le=2.0)
     point: Literal["centre", "spout"] = "centre"
     min_tilt_rad: float = Field(default=0.0, ge=0, le=3.2)
-    beyond_y_m: float | None = None  # also require object y > this (world): passed a screen
+    beyond_x_m: float | None = None  # also require the object centre's world x > this: past a screen
     final: bool = False
     no_contact: bool = False
 
@@ -87,11 +87,13 @@ class PolicySpec(StrictModel):
     target_min_points: int = Field(default=25, ge=1)
     target_from_points_m: Vec3 = (0.0, 0.0, 0.0)  # target = (mean x, mean y, z0) + this; z0 below
     target_width_m: float = Field(default=0.0, ge=0, le=0.5)  # y extent of the target patch (0: unknown)
+    target_top_m: float = Field(default=0.0, ge=0, le=0.1)  # > 0: xy from the points this close to the top
     target_x_quantile: float = Field(default=0.5, ge=0, le=1)  # of the target points' x (0.5: median)
     target_z_m: float  # world z of the target object centre
     nominal_target_m: Vec3  # the prior (used while the target is unseen)
     approach_m: Vec3  # stage-1 waypoint (world), reached before the target is needed
     align_dz_m: float  # align waypoint = target + (0, 0, align_dz_m)
+    safe_z_m: float | None = None  # object centre above this: moves over the fixture are safe (None: L - 2 cm)
     tilt_rad: float = 0.0  # rotation about the object x axis along the last segment (pour)
     speed_m_s: float = Field(default=0.08, gt=0, le=0.5)
     tol_m: float = Field(default=0.012, gt=0, le=0.1)

@@ -67,7 +67,7 @@ def _in_region(st: StageSpec, T: np.ndarray, target: np.ndarray, spout_obj_m) ->
     c = target + np.asarray(st.offset_m)
     tilt = float(np.arccos(np.clip(T[2, 2], -1.0, 1.0)))  # object z axis vs world z
     ok = np.linalg.norm(p[:2] - c[:2]) <= st.radius_m and abs(p[2] - c[2]) <= st.dz_m and tilt >= st.min_tilt_rad
-    return bool(ok and (st.beyond_y_m is None or T[1, 3] > st.beyond_y_m))
+    return bool(ok and (st.beyond_x_m is None or T[0, 3] > st.beyond_x_m))
 
 
 def evaluate_stages(task: TaskSpec, scene: EpisodeScene, track: ObjectTrack,
