@@ -33,7 +33,7 @@ object:
   name: book
   size_m: [0.15, 0.03, 0.18]
   colour_rgb: [0.1, 0.3, 0.9]
-  start: {xyz_m: [0.22, -0.15, 0.07]}
+  start: {xyz_m: [0.15, -0.10, 0.07]}
   # top grasp, TCP 2 cm under the top, tool z down
   T_obj_ee: {xyz_m: [0.0, 0.0, 0.07], rpy_rad: [3.141592653589793, 0.0, 0.0]}
   pregrasp: {approach_m: 0.08, lift_m: 0.12, segment_duration_s: 1.2, gripper_settle_s: 0.8}

@@ -22,10 +22,10 @@ object:
   name: bread
   size_m: [0.012, 0.10, 0.10]
   colour_rgb: [0.95, 0.75, 0.2]
-  start: {xyz_m: [0.05, -0.22, 0.03]}
+  start: {xyz_m: [0.30, 0.12, 0.03]}
   # top grasp, TCP 2 cm under the top, tool z down
   T_obj_ee: {xyz_m: [0.0, 0.0, 0.03], rpy_rad: [3.141592653589793, 0.0, 0.0]}
-  pregrasp: {approach_m: 0.08, lift_m: 0.12, segment_duration_s: 1.2, gripper_settle_s: 0.8}
+  pregrasp: {approach_m: 0.16, lift_m: 0.14, segment_duration_s: 2.0, gripper_settle_s: 0.8}
 stages:
   - {name: approach the toaster, radius_m: 0.20, dz_m: 0.30, offset_m: [0.0, 0.0, 0.15]}
   - {name: move near the slot and align, radius_m: 0.02, dz_m: 0.04, offset_m: [0.0, 0.0, 0.12]}
@@ -36,9 +36,9 @@ policy:
   target_min_points: 15
   target_from_points_m: [-0.0325, 0.0, 0.0]
   target_z_m: 0.16
-  safe_z_m: 0.25
+  safe_z_m: 0.23
   nominal_target_m: [0.405, -0.12, 0.16]
-  approach_m: [0.25, -0.26, 0.30]
+  approach_m: [0.30, 0.10, 0.27]
   align_dz_m: 0.12
   speed_m_s: 0.08
   tol_m: 0.012

@@ -21,10 +21,10 @@ object:
   name: teapot
   size_m: [0.06, 0.06, 0.10]
   colour_rgb: [0.2, 0.7, 0.3]
-  start: {xyz_m: [0.10, -0.25, 0.03]}
+  start: {xyz_m: [0.30, 0.12, 0.03]}
   # top grasp, TCP 2 cm under the lid, tool z down
   T_obj_ee: {xyz_m: [0.0, 0.0, 0.03], rpy_rad: [3.141592653589793, 0.0, 0.0]}
-  pregrasp: {approach_m: 0.08, lift_m: 0.12, segment_duration_s: 1.2, gripper_settle_s: 0.8}
+  pregrasp: {approach_m: 0.16, lift_m: 0.14, segment_duration_s: 2.0, gripper_settle_s: 0.8}
   spout_obj_m: [0.0, -0.03, 0.05]
 stages:
   - {name: pass the screen, radius_m: 1.0, dz_m: 1.0, beyond_x_m: 0.46}
@@ -38,7 +38,7 @@ policy:
   target_from_points_m: [0.0, 0.058, 0.0]
   target_z_m: 0.24
   nominal_target_m: [0.57, -0.042, 0.24]
-  approach_m: [0.30, -0.20, 0.32]
+  approach_m: [0.30, 0.10, 0.32]
   align_dz_m: 0.08
   safe_z_m: 0.26
   tilt_rad: 1.0
