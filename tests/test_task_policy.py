@@ -1,0 +1,127 @@
+"""Reference task policies on clouds rendered by the simulator (ground-truth depth, no stereo):
+the head searches while the target is hidden, stops once it is seen, the fixed-head variant
+never moves it, and the estimated target is where the scene put it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from agrt.config import load_rig, load_robot
+from agrt.geometry import exp_SO3, make_T
+from agrt.policy.loader import load_policy
+from agrt.robot.kinematics import ArmKinematics
+from agrt.tasks.reference_policy import TaskPolicy, save_task_policy
+from agrt.tasks.scene import episode_rig, sample_scene
+from agrt.tasks.spec import load_task
+from drivers.sim_scene import SimScene
+
+
+def _setup(name: str, seed: int):
+    task = load_task(name)
+    sc = sample_scene(task, seed)
+    rig = episode_rig(load_rig(None, manipulator="ur5"), task, sc)
+    scene = SimScene.from_rig(rig)
+    T_obj = rig.task.T_world_obj_start.T().copy()
+    T_obj[2, 3] += rig.task.pregrasp.lift_m  # carried, just lifted
+    scene.set_object_pose(T_obj)
+    neck = ArmKinematics(load_robot("yam"), rig.perception.T_world_base.T())
+    T_cam0 = neck.fk(np.asarray(task.neck_home_rad)) @ rig.perception.T_pflange_head.T() @ rig.perception.T_head_cam.T()
+    return task, sc, rig, scene, T_obj, T_cam0
+
+
+def _cloud(rig, scene, T_world_cam, crop) -> torch.Tensor:
+    c = rig.camera
+    K = c.K()
+    rgb, depth = scene.render(T_world_cam, K, c.width_px, c.height_px, c.depth_min_m, c.depth_max_m)
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u]
+    p_cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], 1)
+    p = p_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    keep = np.all((p > crop[0]) & (p < crop[1]), axis=1)
+    pts = np.concatenate([p[keep], rgb[v, u][keep] / 255.0], 1)[::2]
+    return torch.tensor(pts, dtype=torch.float32)[None]
+
+
+def _orbit(task, T_cam0, angle_rad: float) -> np.ndarray:
+    p = task.policy
+    axis = np.asarray(p.orbit_axis_head) / np.linalg.norm(p.orbit_axis_head)
+    R, c = exp_SO3(axis * angle_rad), np.array([0.0, 0.0, p.orbit_radius_m])
+    lift = axis * p.orbit_lift_m_s * angle_rad / p.orbit_rate_rad_s
+    return T_cam0 @ make_T(R, c - R @ c + lift)
+
+
+def _crop(task):
+    return np.asarray(task.policy.crop_min_m), np.asarray(task.policy.crop_max_m)
+
+
+@pytest.mark.parametrize("name,seed", [("book", 4), ("bread", 1), ("pour", 2)])
+def test_hidden_target_makes_the_head_search_and_the_fixed_variant_stay(name, seed):
+    task, sc, rig, scene, T_obj, T_cam0 = _setup(name, seed)
+    pts = _cloud(rig, scene, T_cam0, _crop(task))
+    active, fixed = TaskPolicy(task, True), TaskPolicy(task, False)
+    _, head, _ = active(pts)
+    assert float(torch.linalg.vector_norm(head[0, -1, :3])) > 0.05  # the head moves to look
+    obj_f, head_f, _ = fixed(pts)
+    assert torch.allclose(head_f[0, :, :3], torch.zeros(20, 3)) and torch.allclose(head_f[0, :, 3:6], torch.tensor([1.0, 0, 0]))
+    p0, seen = active.estimate_object(pts[0, :, :3], pts[0, :, 3:])
+    # the carried object is found (its top face, partly seen, biases xy by a few cm; the path
+    # starts there, while the target estimate sets where it ends)
+    assert bool(seen) and abs(float(p0[2]) - T_obj[2, 3]) < 0.005 and np.linalg.norm(p0.numpy()[:2] - T_obj[:2, 3]) < 0.03
+    _, t_seen = active.estimate_target(pts[0, :, :3], pts[0, :, 3:], p0)
+    assert not bool(t_seen)  # the start view hides the target (that is the task)
+
+
+@pytest.mark.parametrize("name,seed,angle", [("book", 0, 0.6), ("bread", 1, 0.5), ("pour", 2, 0.4)])
+def test_revealed_target_is_located_and_the_head_stops(name, seed, angle):
+    task, sc, rig, scene, T_obj, T_cam0 = _setup(name, seed)
+    pts = _cloud(rig, scene, _orbit(task, T_cam0, angle), _crop(task))
+    pol = TaskPolicy(task, True)
+    xyz, rgb = pts[0, :, :3], pts[0, :, 3:]
+    p0, _ = pol.estimate_object(xyz, rgb)
+    F, seen = pol.estimate_target(xyz, rgb, p0)
+    assert bool(seen)
+    assert np.linalg.norm(F.numpy()[:2] - sc.T_world_target[:2, 3]) < 0.012, (F, sc.T_world_target[:3, 3])
+    obj, head, term = pol(pts)
+    assert torch.allclose(head[0, :, :3], torch.zeros(20, 3), atol=1e-6)  # found: the head holds
+    assert float(term) < 0.5  # far from done
+    # the object heads for the target: its last step is nearer to it than its first
+    d0 = np.linalg.norm(obj[0, 0, :3].numpy() - sc.T_world_target[:3, 3])
+    d1 = np.linalg.norm(obj[0, -1, :3].numpy() - sc.T_world_target[:3, 3])
+    assert d1 < d0
+
+
+def test_memory_keeps_the_last_clear_view_while_the_object_hides_the_target():
+    task, sc, rig, scene, T_obj, T_cam0 = _setup("book", 0)
+    pol = TaskPolicy(task, True)
+    pol(_cloud(rig, scene, _orbit(task, T_cam0, 0.6), _crop(task)))  # clear view: remembered
+    assert bool(pol.has_mem)
+    remembered = pol.mem_target.clone()
+    T_in = sc.T_world_target.copy()
+    T_in[2, 3] += 0.05  # the book half inserted, covering the patch
+    scene.set_object_pose(T_in)
+    obj, _, _ = pol(_cloud(rig, scene, _orbit(task, T_cam0, 0.6), _crop(task)))
+    assert torch.allclose(pol.mem_target, remembered)
+    assert np.linalg.norm(obj[0, -1, :2].numpy() - remembered[:2].numpy()) < 1e-5  # straight down onto it
+
+
+def test_exported_task_policy_loads_and_predicts(tmp_path):
+    task, sc, rig, scene, T_obj, T_cam0 = _setup("pour", 2)
+    path = tmp_path / "pour.pt"
+    meta = save_task_policy(task, path, active_vision=False)
+    pol = load_policy(str(path), device="cpu")
+    assert pol.metadata.name == meta.name == "reference-pour-fixed-head"
+    out = pol.predict(np.ascontiguousarray(_cloud(rig, scene, T_cam0, _crop(task))[0].numpy()[::3]))
+    assert out.obj_pose9.shape == (20, 9) and np.allclose(out.head_pose9[:, :3], 0.0)
+
+
+def test_pour_tilts_along_the_last_segment_only():
+    task = load_task("pour")
+    pol = TaskPolicy(task, True)
+    F = torch.tensor([0.57, -0.04, 0.24])
+    far = pol.orientations(torch.tensor([[0.3, 0.1, 0.32]]), F)
+    at = pol.orientations(F[None], F)
+    assert torch.allclose(far, torch.tensor([[1.0, 0, 0, 0, 1, 0]]))
+    assert abs(float(torch.atan2(at[0, 5], at[0, 4])) - task.policy.tilt_rad) < 1e-6
+
