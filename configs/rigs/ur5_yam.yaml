@@ -33,7 +33,9 @@ camera:
 depth:
   kind: sgbm
   # 3-way SGBM with OpenCV's internal left-right check: as accurate as the explicit check at
-  # about half the cost (tools/bench_depth.py). Row pairs merged (row_step 2: half the matching
+  # about half the cost (tools/bench_depth.py). Caveat measured with OpenCV 5.1: in 3-way mode
+  # disp12MaxDiff -1/0/1 give identical output, so the internal check has no visible effect;
+  # the uniqueness ratio and speckle filter are what reject bad matches here. Row pairs merged (row_step 2: half the matching
   # work, disparity precision is horizontal) and frames wider than 700 px matched at half width:
   # 2.9 mm median world error at 0.5-0.8 m at VGA and 720p (2.6 / 1.4 mm without);
   # tools/bench_perception.py.
