@@ -18,7 +18,7 @@ from agrt.config.load import REPO_ROOT
 from agrt.errors import AgrtError
 from agrt.runtime.assemble import build_arms, build_scene
 from agrt.runtime.episode import load_report
-from agrt.runtime.verify import collisions_in_log
+from agrt.runtime.verify import collisions_in_log, command_limit_violations
 from agrt.tasks.pictures import episode_picture
 from agrt.tasks.reference_policy import save_task_policy
 from agrt.tasks.scene import episode_rig, sample_scene, write_rig
@@ -47,6 +47,14 @@ def classify(report: dict, stages: list[dict]) -> str:
     if report.get("outcome") == "terminated":
         return "wrong target (terminated elsewhere)"
     return f"other ({report.get('outcome')})"
+
+
+def limit_violations(ep_dir: Path, kin: dict) -> dict[str, list[str]]:
+    """Per arm: position / velocity / acceleration violations of the commands the simulated
+    drivers applied (10 ms differences, 5 % tolerance: agrt.runtime.verify)."""
+    from drivers.sim_log import load_sim_log
+
+    return {r: command_limit_violations(load_sim_log(Path(ep_dir) / f"{r}.jsonl"), kin[r].config) for r in kin}
 
 
 def run_episode(task, robot: str, policy_path: Path, seed: int, ep_dir: Path, base_port: int | None) -> dict:
@@ -80,7 +88,7 @@ def run_episode(task, robot: str, policy_path: Path, seed: int, ep_dir: Path, ba
         stages = evaluate_stages(task, scene, track, hits)
         arm_hits = collisions_in_log(ep_dir, build_scene(rig, kin))
         result.update(stages=stages, failure=classify(report, stages), object_contacts=hits[:5],
-                      arm_collisions=arm_hits[:5])
+                      arm_collisions=arm_hits[:5], limit_violations=limit_violations(ep_dir, kin))
     except (AgrtError, OSError, ValueError, KeyError) as e:  # a run without usable logs is a failed episode
         stages = [{"name": st.name, "reached": False, "t_s": None, "why_not": "no simulator log"} for st in task.stages]
         result.update(stages=stages, failure=f"no ground truth ({type(e).__name__}: {e})"[:160], object_contacts=[],
@@ -122,11 +130,13 @@ def run_eval(task_name: str, robot: str, episodes: int, seed: int, active_vision
                "stage_successes": [sum(r["stages"][k]["reached"] for r in results) for k in range(3)],
                "failures": _count(r["failure"] for r in results),
                "arm_collision_episodes": sum(bool(r["arm_collisions"]) for r in results),
+               "limit_violation_episodes": sum(any(r.get("limit_violations", {}).values()) for r in results),
                "episodes_detail": results}
     (out / "eval.json").write_text(json.dumps(summary, indent=1, default=str))
     say(table(task.name, {variant: results}))
     say(f"[agrt eval] failures: {summary['failures']}; arm collisions in {summary['arm_collision_episodes']} "
-        f"episodes; {summary['wall_s']:.0f} s total; report {out / 'eval.json'}")
+        f"episodes, limit violations in {summary['limit_violation_episodes']}; {summary['wall_s']:.0f} s total; "
+        f"report {out / 'eval.json'}")
     return summary
 
 
