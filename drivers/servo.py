@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, fields
@@ -191,6 +192,33 @@ class StopRamp:
             self.active = False
         self._state = (q, dq, ddq)
         return q, dq, ddq, done
+
+
+def run_process(name: str, args, build) -> int:
+    """The body of every ``python -m drivers.<name>``: logging from ``args.verbose``, the driver
+    from ``build(args)`` (exit 2 on bad input, nothing started), ``serve`` with
+    ``--auto-enable`` (exit 1 on an error while running)."""
+    from agrt.bus.messages import ControlReply, ControlRequest
+    from agrt.errors import AgrtError
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        driver = build(args)
+    except AgrtError as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+
+    def on_started(d: DriverBase) -> None:
+        if args.auto_enable:
+            rep = ControlReply.decode(d.handle_control(ControlRequest("enable", "--auto-enable").encode()))
+            log.info("auto-enable: %s (%s)", rep.message, rep.mode)
+
+    try:
+        return serve(driver, exit_when_parent_dies=args.exit_when_parent_dies, on_started=on_started)
+    except AgrtError as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 1
 
 
 def serve(driver: DriverBase, *, exit_when_parent_dies: bool = False, poll_s: float = 0.05,

@@ -29,12 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from agrt.bus.messages import ControlReply, ControlRequest
 from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
-from agrt.errors import AgrtError, DriverError
-from drivers.base import Command, DriverBase, serve
+from agrt.errors import DriverError
+from drivers.base import Command, DriverBase
+from drivers.servo import run_process
 from drivers.registry import register
 from drivers.robotiq_socket import RobotiqSocket
 
@@ -344,25 +344,7 @@ def build(args: argparse.Namespace) -> URRtdeDriver:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        driver = build(args)
-    except AgrtError as e:
-        print(f"ur_rtde_arm: {e}", file=sys.stderr)
-        return 2
-
-    def on_started(d: DriverBase) -> None:
-        if args.auto_enable:
-            rep = ControlReply.decode(d.handle_control(ControlRequest("enable", "--auto-enable").encode()))
-            log.info("auto-enable: %s (%s)", rep.message, rep.mode)
-
-    try:
-        return serve(driver, exit_when_parent_dies=args.exit_when_parent_dies, on_started=on_started)
-    except AgrtError as e:
-        print(f"ur_rtde_arm: {e}", file=sys.stderr)
-        return 1
+    return run_process("ur_rtde_arm", _parser().parse_args(argv), build)
 
 
 if __name__ == "__main__":

@@ -37,14 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from agrt.bus.messages import ControlReply, ControlRequest
 from agrt.clock import now_ns
 from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
-from agrt.errors import AgrtError, DriverError
+from agrt.errors import DriverError
 from drivers import damiao as dm
-from drivers.base import DriverBase, serve
+from drivers.base import DriverBase
+from drivers.servo import run_process
 from drivers.damiao_chain import MotorChain
 from drivers.registry import register
 from drivers.sim_log import JsonlWriter
@@ -404,25 +404,7 @@ def build(args: argparse.Namespace) -> YamArmDriver:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        driver = build(args)
-    except AgrtError as e:
-        print(f"yam_arm: {e}", file=sys.stderr)
-        return 2
-
-    def on_started(d: DriverBase) -> None:
-        if args.auto_enable:
-            rep = ControlReply.decode(d.handle_control(ControlRequest("enable", "--auto-enable").encode()))
-            log.info("auto-enable: %s (%s)", rep.message, rep.mode)
-
-    try:
-        return serve(driver, exit_when_parent_dies=args.exit_when_parent_dies, on_started=on_started)
-    except AgrtError as e:
-        print(f"yam_arm: {e}", file=sys.stderr)
-        return 1
+    return run_process("yam_arm", _parser().parse_args(argv), build)
 
 
 if __name__ == "__main__":
