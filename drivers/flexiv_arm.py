@@ -31,12 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers.base import Command, DriverBase
-from drivers.servo import run_process
+from drivers.servo import process_parser, robot_and_bus, run_process
 from drivers.flexiv_rdk import RdkLink, check_supported, load_rdk
 from drivers.registry import register
 
@@ -252,30 +251,18 @@ class FlexivArmDriver(DriverBase):
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m drivers.flexiv_arm", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
-    ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
-    ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
+    ap = process_parser("flexiv_arm", __doc__.split("\n\n")[0])
     ap.add_argument("--serial", help="robot serial number, e.g. Rizon4-123456 (else driver.params.robot_sn)")
     ap.add_argument("--gripper-name", help="gripper name as in Elements (else driver.params.gripper_name)")
-    ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
     ap.add_argument("--stall-stop-s", type=float,
                     help="no command sent this long while moving: Stop() and fault (default 0.1 s; the fake "
                          "on a loaded host needs ~0.3)")
     ap.add_argument("--rt-priority", type=int, help="SCHED_FIFO priority of the servo thread (0: off)")
-    ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
-    ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
-    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
-    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
-    ap.add_argument("-v", "--verbose", action="store_true")
     return ap
 
 
 def build(args: argparse.Namespace) -> FlexivArmDriver:
-    rig = load_rig(args.rig)
-    robot = load_robot(args.robot or rig.arms[args.arm].robot)
-    over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
-    bus = BusConfig(**{**rig.bus.model_dump(), **over})
+    robot, bus = robot_and_bus(args)
     params = {"robot_sn": args.serial, "gripper_name": args.gripper_name,
               "setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": args.rt_priority,
               "stall_stop_s": args.stall_stop_s}

@@ -194,6 +194,36 @@ class StopRamp:
         return q, dq, ddq, done
 
 
+def process_parser(name: str, description: str):
+    """Arguments every driver process takes (its own are added by the driver): --rig --arm
+    --robot --setpoint-timeout-s --auto-enable --exit-when-parent-dies --rig-id --base-port -v."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=f"python -m drivers.{name}", description=description)
+    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
+    ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
+    ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
+    ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
+    ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
+    ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
+    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
+    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap
+
+
+def robot_and_bus(args):
+    """(RobotConfig, BusConfig) of a driver process: the rig's robot for ``--arm`` (or
+    ``--robot``) and the rig's bus with ``--rig-id``/``--base-port`` applied."""
+    from agrt.config import load_rig, load_robot
+    from agrt.config.rig import BusConfig
+
+    rig = load_rig(args.rig)
+    robot = load_robot(args.robot or rig.arms[args.arm].robot)
+    over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
+    return robot, BusConfig(**{**rig.bus.model_dump(), **over})
+
+
 def run_process(name: str, args, build) -> int:
     """The body of every ``python -m drivers.<name>``: logging from ``args.verbose``, the driver
     from ``build(args)`` (exit 2 on bad input, nothing started), ``serve`` with

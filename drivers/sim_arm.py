@@ -25,12 +25,11 @@ from typing import Any
 import numpy as np
 
 from agrt.clock import now_ns
-from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers.base import DriverBase
-from drivers.servo import run_process
+from drivers.servo import process_parser, robot_and_bus, run_process
 from drivers.registry import register
 from drivers.sim_log import JsonlWriter
 
@@ -160,30 +159,18 @@ class SimArmDriver(DriverBase):
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m drivers.sim_arm", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
-    ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
+    ap = process_parser("sim_arm", __doc__.split("\n\n")[0])
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands and measured states")
-    ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
-    ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
     ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--rt-priority", type=int,
                     help="SCHED_FIFO priority of the servo thread, 0: off (default: the robot file's "
                          f"driver.params.realtime_priority, else {DEFAULT_RT_PRIORITY}; falls back to normal "
                          "scheduling where not permitted)")
-    ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
-    ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
-    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
-    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
-    ap.add_argument("-v", "--verbose", action="store_true")
     return ap
 
 
 def build(args: argparse.Namespace) -> SimArmDriver:
-    rig = load_rig(args.rig)
-    robot = load_robot(args.robot or rig.arms[args.arm].robot)
-    over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
-    bus = BusConfig(**{**rig.bus.model_dump(), **over})
+    robot, bus = robot_and_bus(args)
     rt = args.rt_priority if args.rt_priority is not None else robot.driver.params.get(
         "realtime_priority", DEFAULT_RT_PRIORITY)
     params = {"setpoint_timeout_s": args.setpoint_timeout_s, "state_rate_hz": args.state_rate_hz,

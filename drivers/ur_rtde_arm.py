@@ -29,12 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers.base import Command, DriverBase
-from drivers.servo import run_process
+from drivers.servo import process_parser, robot_and_bus, run_process
 from drivers.registry import register
 from drivers.robotiq_socket import RobotiqSocket
 
@@ -313,30 +312,18 @@ class URRtdeDriver(DriverBase):
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m drivers.ur_rtde_arm", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
-    ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
-    ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
+    ap = process_parser("ur_rtde_arm", __doc__.split("\n\n")[0])
     ap.add_argument("--host", help="UR controller address (default: the robot file's driver.params.host)")
-    ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
     ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--stale-data-s", type=float,
                     help="RTDE data older than this latches a fault (default 0.05 s; the Python fake on a "
                          "loaded host needs ~0.3)")
     ap.add_argument("--rt-priority", type=int, help="SCHED_FIFO priority of the servo thread (0: off)")
-    ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
-    ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
-    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
-    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
-    ap.add_argument("-v", "--verbose", action="store_true")
     return ap
 
 
 def build(args: argparse.Namespace) -> URRtdeDriver:
-    rig = load_rig(args.rig)
-    robot = load_robot(args.robot or rig.arms[args.arm].robot)
-    over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
-    bus = BusConfig(**{**rig.bus.model_dump(), **over})
+    robot, bus = robot_and_bus(args)
     params = {"host": args.host, "setpoint_timeout_s": args.setpoint_timeout_s,
               "state_rate_hz": args.state_rate_hz, "realtime_priority": args.rt_priority,
               "stale_data_s": args.stale_data_s}

@@ -38,13 +38,12 @@ from typing import Any
 import numpy as np
 
 from agrt.clock import now_ns
-from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers import damiao as dm
 from drivers.base import DriverBase
-from drivers.servo import run_process
+from drivers.servo import process_parser, robot_and_bus, run_process
 from drivers.damiao_chain import MotorChain
 from drivers.registry import register
 from drivers.sim_log import JsonlWriter
@@ -370,33 +369,21 @@ DEFAULT_RT_PRIORITY = 40  # as the simulator: the CAN loop stands in for an RT c
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m drivers.yam_arm", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
-    ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
-    ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
+    ap = process_parser("yam_arm", __doc__.split("\n\n")[0])
     ap.add_argument("--interface", help="python-can interface (default socketcan; udp_multicast for the fake)")
     ap.add_argument("--channel", help="CAN channel (default can0; udp_multicast: group address)")
     ap.add_argument("--udp-port", type=int, help="udp_multicast port (simulated motors)")
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands (drivers.sim_log layout)")
-    ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
     ap.add_argument("--feedback-timeout-s", type=float,
                     help="a motor request unanswered this long latches a fault (default 0.05 s; the simulated "
                          "bus in another process on a loaded host needs ~0.25)")
     ap.add_argument("--rt-priority", type=int, help=f"SCHED_FIFO priority of the servo thread (default "
                                                     f"{DEFAULT_RT_PRIORITY}; 0: off)")
-    ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
-    ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
-    ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
-    ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
-    ap.add_argument("-v", "--verbose", action="store_true")
     return ap
 
 
 def build(args: argparse.Namespace) -> YamArmDriver:
-    rig = load_rig(args.rig)
-    robot = load_robot(args.robot or rig.arms[args.arm].robot)
-    over = {k: v for k, v in (("rig_id", args.rig_id), ("base_port", args.base_port)) if v is not None}
-    bus = BusConfig(**{**rig.bus.model_dump(), **over})
+    robot, bus = robot_and_bus(args)
     rt = args.rt_priority if args.rt_priority is not None else DEFAULT_RT_PRIORITY
     params = {"setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": rt, "interface": args.interface,
               "channel": args.channel, "udp_port": args.udp_port, "feedback_timeout_s": args.feedback_timeout_s}
