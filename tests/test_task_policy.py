@@ -125,3 +125,31 @@ def test_pour_tilts_along_the_last_segment_only():
     assert torch.allclose(far, torch.tensor([[1.0, 0, 0, 0, 1, 0]]))
     assert abs(float(torch.atan2(at[0, 5], at[0, 4])) - task.policy.tilt_rad) < 1e-6
 
+
+
+@pytest.mark.parametrize("name", ["bread", "pour"])
+def test_once_at_the_safe_height_the_object_never_goes_back_to_the_approach_point(name):
+    """Low height readings after the lift (the gripper hides the object's top) must not send the
+    object back to A: that swung it between A and L until the episode timed out (Rizon 4)."""
+    task = load_task(name)
+    pol = TaskPolicy(task, True)
+    A, F = pol.approach.clone(), pol.nominal.clone()
+    low = torch.tensor([float(A[0]) + 0.05, float(A[1]) - 0.05, pol.safe_z - 0.03])
+    _, wps = pol.phase_start(low, F)
+    assert torch.allclose(wps[0], A)  # low and never safe yet: via A
+    pol.phase_start(A + torch.tensor([0.0, 0.0, 0.01]), F)  # at A
+    _, wps = pol.phase_start(low, F)
+    assert not torch.allclose(wps[0], A) and abs(float(wps[0][2] - (F[2] + pol.align_dz))) < 1e-6  # via L
+
+
+def test_warm_up_leaves_no_episode_state_behind(tmp_path):
+    """The loader's warm-up runs the policy on a synthetic cloud; its buffers (episode memory)
+    are restored, so the first real chunk still lifts the bread via A (the warm-up's high
+    points had marked it 'already safe': the chunk cut straight into the toaster)."""
+    task, sc, rig, scene, T_obj, T_cam0 = _setup("bread", 1)
+    path = tmp_path / "bread.pt"
+    save_task_policy(task, path, active_vision=True)
+    pol = load_policy(str(path), device="cpu")
+    out = pol.predict(np.ascontiguousarray(_cloud(rig, scene, T_cam0, _crop(task))[0].numpy()[::3]))
+    A = np.asarray(task.policy.approach_m)
+    assert np.min(np.linalg.norm(out.obj_pose9[:, :3] - A, axis=1)) < 0.01

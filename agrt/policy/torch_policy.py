@@ -66,8 +66,31 @@ class TorchPolicy(Policy):
     def warm_up(self, runs: int = WARMUP_RUNS) -> None:
         """Run the synthetic cloud ``runs`` times; outputs must have the metadata's shapes and be
         finite. TorchScript's profiling executor optimizes on the 2nd call (~200 ms for the
-        benchmark network), so one run would leave that cost to the first real inference."""
+        benchmark network), so one run would leave that cost to the first real inference.
+
+        A program may keep episode state in buffers (the task reference policies remember the
+        target's last clear view): every buffer is restored afterwards, so the synthetic cloud
+        leaves no trace in what the first real observation sees."""
         cloud = synthetic_cloud(self._meta)
+        saved = self._buffers_snapshot()
+        try:
+            self._warm_up_runs(cloud, runs)
+        finally:
+            self._restore_buffers(saved)
+
+    def _buffers_snapshot(self) -> dict[str, torch.Tensor]:
+        named = getattr(self._program, "named_buffers", None)
+        return {} if named is None else {k: b.detach().clone() for k, b in named()}
+
+    def _restore_buffers(self, saved: dict[str, torch.Tensor]) -> None:
+        if not saved:
+            return
+        live = dict(self._program.named_buffers())
+        with torch.no_grad():
+            for k, v in saved.items():
+                live[k].copy_(v)
+
+    def _warm_up_runs(self, cloud: np.ndarray, runs: int) -> None:
         for _ in range(runs):
             out = self._infer(cloud, stage="warm-up")
             parts = {"obj": out.obj_pose9, "head": out.head_pose9, "terminate": out.terminate}

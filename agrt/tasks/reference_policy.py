@@ -11,7 +11,7 @@ is loaded once per episode):
   view, the task's nominal target (the prior: where it usually is);
 - object path, by where the object is (so consecutive chunks agree): low and away from the
   target -> approach waypoint A, then align L (target + align_dz up), then down to the target F;
-  at a safe height -> L then F; below L within ``descend_box`` (|dx|, |dy|) of F -> straight
+  at a safe height (once: then for the rest of the episode) -> L then F; below L within ``descend_box`` (|dx|, |dy|) of F -> straight
   down onto F. Poses along the path at
   ``speed`` with steps due at t_obs + k dt; the object is tilted about its x axis in
   proportion to the progress from L to F (pouring), otherwise kept upright;
@@ -35,6 +35,7 @@ CHROMA_TOL = 0.08
 MIN_BRIGHTNESS = 0.15
 MIN_OBJ_POINTS = 20
 TOP_FACE_M = 0.008
+A_REACHED_M = 0.03  # the object is at the approach waypoint A within this
 
 
 def _chroma(rgb: tuple[float, float, float]) -> torch.Tensor:
@@ -56,6 +57,10 @@ class TaskPolicy(nn.Module):
         # Episode memory (one policy load per episode): the last clear view of the target.
         self.register_buffer("mem_target", torch.zeros(3))
         self.register_buffer("has_mem", torch.tensor(False))
+        # Episode memory: the object has been up at the safe height (or at A) once. The height
+        # estimate reads a few cm low while the gripper hides the object's top, and a fresh
+        # "low -> via A" decision each chunk then swings the object between A and L forever.
+        self.register_buffer("was_safe", torch.tensor(False))
         axis = torch.tensor(p.orbit_axis_head, dtype=torch.float32)
         self.register_buffer("orbit_axis", axis / torch.linalg.vector_norm(axis))
         self.register_buffer("orbit_centre", torch.tensor([0.0, 0.0, p.orbit_radius_m]))
@@ -77,6 +82,7 @@ class TaskPolicy(nn.Module):
         self.horizon = horizon
         self.chroma_tol, self.min_bright, self.min_obj = CHROMA_TOL, MIN_BRIGHTNESS, MIN_OBJ_POINTS
         self.top_face = TOP_FACE_M
+        self.a_reached = A_REACHED_M
 
     def _mask(self, rgb: torch.Tensor, chroma: torch.Tensor) -> torch.Tensor:
         s = rgb.sum(dim=1, keepdim=True)  # (N, 1)
@@ -124,11 +130,14 @@ class TaskPolicy(nn.Module):
     def phase_start(self, p0: torch.Tensor, F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(start point (3,), waypoints (3, 3)) from where the object is. Below the align height
         near the target the object only descends, straight over the target: the target estimate,
-        not the noisier object estimate, sets the xy of every step."""
+        not the noisier object estimate, sets the xy of every step. Once the object has been at
+        the safe height (or within ``A_REACHED_M`` of A) it goes on via L, never back to A."""
         L = F + torch.tensor([0.0, 0.0, self.align_dz], dtype=F.dtype)
         near = torch.all(torch.abs(p0[:2] - F[:2]) < self.descend_box)
         descending = near & (p0[2] < L[2] - 0.02)
-        safe = p0[2] >= (L[2] - 0.02 if self.safe_z is None else self.safe_z)
+        at_a = torch.linalg.vector_norm(p0 - self.approach) < self.a_reached
+        self.was_safe.copy_(self.was_safe | at_a | (p0[2] >= (L[2] - 0.02 if self.safe_z is None else self.safe_z)))
+        safe = self.was_safe
         via_a = torch.stack([self.approach, L, F])
         via_l = torch.stack([L, L, F])
         down = torch.stack([F, F, F])
