@@ -83,6 +83,9 @@ def test_revealed_target_is_located_and_the_head_stops(name, seed, angle):
     F, seen = pol.estimate_target(xyz, rgb, p0)
     assert bool(seen)
     assert np.linalg.norm(F.numpy()[:2] - sc.T_world_target[:2, 3]) < 0.012, (F, sc.T_world_target[:3, 3])
+    for _ in range(task.policy.reveal_views - 1):  # seen, not yet often enough: still searching
+        _, head, _ = pol(pts)
+        assert not torch.allclose(head[0, :, :3], torch.zeros(20, 3), atol=1e-6)
     obj, head, term = pol(pts)
     assert torch.allclose(head[0, :, :3], torch.zeros(20, 3), atol=1e-6)  # found: the head holds
     assert float(term) < 0.5  # far from done

@@ -18,7 +18,7 @@ is loaded once per episode):
 - head (relative to the head at t_obs): while the target is unseen, an orbit about an axis
   (head frame) through a point ``orbit_radius`` ahead of the camera, so the view sweeps
   around the fixture it looks at, rising along the axis at ``orbit_lift``; identity once the target
-  is seen. The fixed-head variant
+  is seen (in ``reveal_views`` observations). The fixed-head variant
   ("without active vision") outputs identity always and is otherwise the same module;
 - terminate: high once the object is within tol of F in height and 2 tol sideways.
 """
@@ -61,6 +61,8 @@ class TaskPolicy(nn.Module):
         # estimate reads a few cm low while the gripper hides the object's top, and a fresh
         # "low -> via A" decision each chunk then swings the object between A and L forever.
         self.register_buffer("was_safe", torch.tensor(False))
+        self.register_buffer("views", torch.tensor(0))  # observations that saw the target so far
+        self.reveal_views = int(p.reveal_views)
         axis = torch.tensor(p.orbit_axis_head, dtype=torch.float32)
         self.register_buffer("orbit_axis", axis / torch.linalg.vector_norm(axis))
         self.register_buffer("orbit_centre", torch.tensor([0.0, 0.0, p.orbit_radius_m]))
@@ -183,7 +185,8 @@ class TaskPolicy(nn.Module):
         self.mem_target.copy_(torch.where(clear, F_obs, self.mem_target))
         self.has_mem.copy_(self.has_mem | clear)
         F = torch.where(self.has_mem, self.mem_target, torch.where(seen, F_obs, self.nominal))
-        target_seen = self.has_mem | seen
+        self.views.copy_(self.views + seen.to(self.views.dtype))
+        target_seen = (self.has_mem | seen) & (self.views >= self.reveal_views)
         start, wps = self.phase_start(p0, F)
         p = self.sample(start, wps)  # (T, 3)
         obj = torch.cat([p, self.orientations(p, F)], dim=1)  # (T, 9)

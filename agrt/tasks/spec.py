@@ -105,6 +105,9 @@ class PolicySpec(StrictModel):
     orbit_radius_m: float = Field(default=0.4, gt=0, le=2.0)
     orbit_rate_rad_s: float = Field(default=0.5, gt=0, le=3.0)
     orbit_lift_m_s: float = Field(default=0.0, ge=-0.3, le=0.3)  # translation along the axis, m/s
+    # The head goes on searching until the target was seen in this many observations: a view
+    # that just grazes the target can leave the carried object's top outside the image.
+    reveal_views: int = Field(default=1, ge=1, le=50)
     crop_min_m: Vec3 = (-0.2, -0.4, -0.01)
     crop_max_m: Vec3 = (0.7, 0.5, 0.6)
 

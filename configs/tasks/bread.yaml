@@ -23,8 +23,9 @@ object:
   size_m: [0.012, 0.10, 0.10]
   colour_rgb: [0.95, 0.75, 0.2]
   start: {xyz_m: [0.30, 0.12, 0.03]}
-  # top grasp, TCP 2 cm under the top, tool z down
-  T_obj_ee: {xyz_m: [0.0, 0.0, 0.03], rpy_rad: [3.141592653589793, 0.0, 0.0]}
+  # top grasp, TCP 1 cm under the top, tool z down: the gripper envelope (Rizon 4: 15 mm below
+  # the TCP) then clears the toaster walls by more than the planner's 10 mm padding at the target
+  T_obj_ee: {xyz_m: [0.0, 0.0, 0.04], rpy_rad: [3.141592653589793, 0.0, 0.0]}
   pregrasp: {approach_m: 0.16, lift_m: 0.14, segment_duration_s: 2.0, gripper_settle_s: 0.8}
 stages:
   - {name: approach the toaster, radius_m: 0.20, dz_m: 0.30, offset_m: [0.0, 0.0, 0.15]}
@@ -46,6 +47,7 @@ policy:
   orbit_axis_head: [-1.0, 0.0, 0.0]
   orbit_radius_m: 0.45
   orbit_rate_rad_s: 0.4
+  reveal_views: 4
 max_duration_s: 40.0
 
 neck_home_rad: [-0.6474, 1.5555, 0.2508, 0.7365, -0.4256, -0.2577]

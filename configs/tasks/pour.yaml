@@ -22,8 +22,10 @@ object:
   size_m: [0.06, 0.06, 0.10]
   colour_rgb: [0.2, 0.7, 0.3]
   start: {xyz_m: [0.30, 0.12, 0.03]}
-  # top grasp, TCP 2 cm under the lid, tool z down
-  T_obj_ee: {xyz_m: [0.0, 0.0, 0.03], rpy_rad: [3.141592653589793, 0.0, 0.0]}
+  # top grasp, TCP 2 cm under the lid, tool z down, tool x along -x of the teapot: the tilt then
+  # turns the Rizon 4's joint 7 from +1.2 towards 0 rad (with tool x along +x it runs from -1.9
+  # into its -2.92 rad limit at 0.8 rad tilt); the square teapot is the same either way
+  T_obj_ee: {xyz_m: [0.0, 0.0, 0.03], rpy_rad: [3.141592653589793, 0.0, 3.141592653589793]}
   pregrasp: {approach_m: 0.16, lift_m: 0.14, segment_duration_s: 2.0, gripper_settle_s: 0.8}
   spout_obj_m: [0.0, -0.03, 0.05]
 stages:
@@ -42,11 +44,12 @@ policy:
   align_dz_m: 0.08
   safe_z_m: 0.26
   tilt_rad: 1.0
-  speed_m_s: 0.08
+  speed_m_s: 0.05  # Rizon 4: the wrist passes near a singularity on the way to the cup (0.08: 2.5 rad/s on joints 4, 6)
   tol_m: 0.015
   descend_box_m: [0.03, 0.03]
   orbit_axis_head: [-1.0, 0.0, 0.0]
   orbit_radius_m: 0.7
   orbit_rate_rad_s: 0.3
+  reveal_views: 4
 max_duration_s: 40.0
 neck_home_rad: [-0.7752, 1.1424, 0.2778, 0.3535, -0.6259, -0.3175]
