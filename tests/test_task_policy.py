@@ -69,7 +69,7 @@ def test_hidden_target_makes_the_head_search_and_the_fixed_variant_stay(name, se
     # the carried object is found (its top face, partly seen, biases xy by a few cm; the path
     # starts there, while the target estimate sets where it ends)
     assert bool(seen) and abs(float(p0[2]) - T_obj[2, 3]) < 0.005 and np.linalg.norm(p0.numpy()[:2] - T_obj[:2, 3]) < 0.03
-    _, t_seen = active.estimate_target(pts[0, :, :3], pts[0, :, 3:], p0)
+    _, t_seen, _ = active.estimate_target(pts[0, :, :3], pts[0, :, 3:], p0)
     assert not bool(t_seen)  # the start view hides the target (that is the task)
 
 
@@ -80,7 +80,7 @@ def test_revealed_target_is_located_and_the_head_stops(name, seed, angle):
     pol = TaskPolicy(task, True)
     xyz, rgb = pts[0, :, :3], pts[0, :, 3:]
     p0, _ = pol.estimate_object(xyz, rgb)
-    F, seen = pol.estimate_target(xyz, rgb, p0)
+    F, seen, whole = pol.estimate_target(xyz, rgb, p0)
     assert bool(seen)
     assert np.linalg.norm(F.numpy()[:2] - sc.T_world_target[:2, 3]) < 0.012, (F, sc.T_world_target[:3, 3])
     for _ in range(task.policy.reveal_views - 1):  # seen, not yet often enough: still searching
@@ -156,3 +156,18 @@ def test_warm_up_leaves_no_episode_state_behind(tmp_path):
     out = pol.predict(np.ascontiguousarray(_cloud(rig, scene, T_cam0, _crop(task))[0].numpy()[::3]))
     A = np.asarray(task.policy.approach_m)
     assert np.min(np.linalg.norm(out.obj_pose9[:, :3] - A, axis=1)) < 0.01
+
+
+@pytest.mark.parametrize("seed", [104, 109])
+def test_a_sliver_of_the_slot_keeps_the_head_searching_until_the_whole_patch_is_seen(seed):
+    """Slot 1 shows a sliver of its patch past the shelf's side wall in the start view: its
+    centre from that sliver is 1.5 cm off (the book then hits its neighbour). The head must
+    search on and remember only a whole view."""
+    task, sc, rig, scene, T_obj, T_cam0 = _setup("book", seed)
+    assert sc.summary()["target_index"] == 1
+    pol = TaskPolicy(task, True)
+    _, head, _ = pol(_cloud(rig, scene, T_cam0, _crop(task)))
+    assert float(torch.linalg.vector_norm(head[0, -1, :3])) > 0.05 and not bool(pol.has_mem)
+    _, head, _ = pol(_cloud(rig, scene, _orbit(task, T_cam0, 0.2), _crop(task)))
+    assert torch.allclose(head[0, :, :3], torch.zeros(20, 3), atol=1e-6) and bool(pol.has_mem)
+    assert np.linalg.norm(pol.mem_target.numpy()[:2] - sc.T_world_target[:2, 3]) < 0.005

@@ -106,18 +106,22 @@ class TaskPolicy(nn.Module):
         xy = xyz[top][:, :2].median(dim=0).values
         return torch.stack([xy[0], xy[1], z_top - self.half_h]), torch.tensor(True)
 
-    def estimate_target(self, xyz: torch.Tensor, rgb: torch.Tensor, p0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(target (3,) world, seen): median y (or, with ``target_width``, the centre from the
-        patch's outer edges), ``target_x_quantile`` of x (stereo smears a far patch towards an
-        occluder in front of it: the far quantile is the patch), ``target_z``."""
+    def estimate_target(self, xyz: torch.Tensor, rgb: torch.Tensor,
+                        p0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(target (3,) world, seen, whole): median y (or, with ``target_width``, the centre from
+        the patch's outer edges), ``target_x_quantile`` of x (stereo smears a far patch towards an
+        occluder in front of it: the far quantile is the patch), ``target_z``. ``whole``: with
+        ``target_width``, at least 80 % of the patch's width is in view (a slot seen past a wall's
+        edge shows a sliver whose centre is off by up to half the patch); otherwise = seen."""
         m = self._mask(rgb, self.target_chroma) & (xyz[:, 2] > self.z_lo) & (xyz[:, 2] < self.z_hi)
         pts = xyz[m]
         if int(pts.shape[0]) < self.min_target:
-            return self.nominal, torch.tensor(False)
+            return self.nominal, torch.tensor(False), torch.tensor(False)
         if self.target_top > 0.0:  # a cup: its rim and top, not the side faces the camera also sees
             pts = pts[pts[:, 2] > torch.quantile(pts[:, 2], 0.98) - self.target_top]
         x = torch.quantile(pts[:, 0], self.x_quantile)
         y = pts[:, 1].median()
+        whole = torch.tensor(True)
         if self.target_width > 0.0:
             # The carried object may hide the middle of the patch (or all but one side of it):
             # its outer edges are still where they are, and its width is known.
@@ -125,9 +129,9 @@ class TaskPolicy(nn.Module):
             half = 0.5 * self.target_width
             one_side = torch.where(hi - p0[1] > p0[1] - lo, hi - half, lo + half)
             hidden_by_object = torch.abs(p0[1] - y) < self.target_width
-            y = torch.where(hi - lo >= 0.8 * self.target_width, 0.5 * (lo + hi),
-                            torch.where(hidden_by_object, one_side, y))
-        return torch.stack([x, y, torch.full_like(x, self.target_z)]) + self.target_offset, torch.tensor(True)
+            whole = hi - lo >= 0.8 * self.target_width
+            y = torch.where(whole, 0.5 * (lo + hi), torch.where(hidden_by_object, one_side, y))
+        return torch.stack([x, y, torch.full_like(x, self.target_z)]) + self.target_offset, torch.tensor(True), whole
 
     def phase_start(self, p0: torch.Tensor, F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(start point (3,), waypoints (3, 3)) from where the object is. Below the align height
@@ -177,16 +181,17 @@ class TaskPolicy(nn.Module):
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         xyz, rgb = points[0, :, :3], points[0, :, 3:6]  # (N, 3) world, (N, 3) rgb01
         p0, _ = self.estimate_object(xyz, rgb)
-        F_obs, seen = self.estimate_target(xyz, rgb, p0)
-        # Memory: the newest estimate taken while the object could not hide the target (not
-        # down near it). Once inserted, the object covers most of the patch it was aimed at.
+        F_obs, seen, whole = self.estimate_target(xyz, rgb, p0)
+        # Memory: the newest estimate from a whole view taken while the object could not hide
+        # the target (not down near it). Once inserted, the object covers most of its patch. A
+        # partial view steers the object but the head searches on for a whole one.
         near = torch.all(torch.abs(p0[:2] - F_obs[:2]) < 2 * self.descend_box)
-        clear = seen & ~(near & (p0[2] < F_obs[2] + self.align_dz - 0.02))
+        clear = seen & whole & ~(near & (p0[2] < F_obs[2] + self.align_dz - 0.02))
         self.mem_target.copy_(torch.where(clear, F_obs, self.mem_target))
         self.has_mem.copy_(self.has_mem | clear)
         F = torch.where(self.has_mem, self.mem_target, torch.where(seen, F_obs, self.nominal))
-        self.views.copy_(self.views + seen.to(self.views.dtype))
-        target_seen = (self.has_mem | seen) & (self.views >= self.reveal_views)
+        self.views.copy_(self.views + clear.to(self.views.dtype))
+        target_seen = (self.has_mem | (seen & whole)) & (self.views >= self.reveal_views)
         start, wps = self.phase_start(p0, F)
         p = self.sample(start, wps)  # (T, 3)
         obj = torch.cat([p, self.orientations(p, F)], dim=1)  # (T, 9)
