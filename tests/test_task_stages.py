@@ -58,7 +58,7 @@ def test_pour_needs_the_spout_over_the_cup_and_the_tilt():
     path = _line([0.30, 0.12, 0.17], [0.50, 0.0, 0.32]) + _line([0.50, 0.0, 0.32], tgt)
     upright = evaluate_stages(task, sc, _track(path), [])
     assert [s["reached"] for s in upright] == [True, False, False]  # passed the screen, never tilted
-    tilts = np.r_[np.zeros(60), np.linspace(0.0, 1.0, 60)]
+    tilts = np.r_[np.zeros(60), np.linspace(0.0, load_task("pour").policy.tilt_rad, 60)]  # towards +y
     tilted = evaluate_stages(task, sc, _track(path, tilts), [])
     assert [s["reached"] for s in tilted] == [True, True, True]
 

@@ -25,6 +25,8 @@ from agrt.tasks.scene import episode_rig, sample_scene, write_rig
 from agrt.tasks.spec import load_task
 from agrt.tasks.stages import contacts, evaluate_stages, object_track
 
+INTERRUPTED_EXIT = 130  # agrt.runtime.deploy's exit code for an episode stopped by a signal
+
 # Failure classes, first match on the episode's reason (and last rejection) wins. Planner
 # reasons read "<arm> <ik|limits|speed|collision> at step k: ..." (agrt.planning.checks).
 FAILURE_CLASSES = (
@@ -111,6 +113,9 @@ def table(task_name: str, rows: dict[str, list[dict]]) -> str:
 
 def run_eval(task_name: str, robot: str, episodes: int, seed: int, active_vision: bool, out: Path | None,
              base_port: int | None = None, say=print) -> dict:
+    """Run the episodes; ``eval.json`` is rewritten after each one (a killed run keeps what it
+    did). An interrupted episode (SIGINT/SIGTERM: deploy's exit code 130) ends the evaluation:
+    the summary then says ``interrupted`` and counts only the episodes that ran."""
     task = load_task(task_name)
     variant = "active vision" if active_vision else "w/o active vision"
     out = out or REPO_ROOT / "runs" / f"eval-{task.name}-{robot}-{'av' if active_vision else 'fixed'}-s{seed}"
@@ -118,26 +123,39 @@ def run_eval(task_name: str, robot: str, episodes: int, seed: int, active_vision
     policy_path = out / f"{task.name}_{'av' if active_vision else 'fixed'}.pt"
     save_task_policy(task, policy_path, active_vision)
     say(f"[agrt eval] {task.name} on {robot}, {variant}, {episodes} episodes from seed {seed} -> {out}")
-    results, t0 = [], time.monotonic()
+    results: list[dict] = []
+    t0 = time.monotonic()
+    summary: dict = {}
     for i in range(episodes):
         res = run_episode(task, robot, policy_path, seed + i, out / f"ep_{i:03d}", base_port)
-        results.append(res)
-        marks = "".join("+" if s["reached"] else "-" for s in res["stages"])
-        say(f"[agrt eval] {i + 1}/{episodes} seed {seed + i}: stages {marks} {res['failure']} "
-            f"({res['wall_s']:.0f} s; {res['reason'][:90]})")
-    summary = {"task": task.name, "robot": robot, "variant": variant, "episodes": episodes, "seed": seed,
-               "wall_s": round(time.monotonic() - t0, 1),
-               "stage_successes": [sum(r["stages"][k]["reached"] for r in results) for k in range(3)],
-               "failures": _count(r["failure"] for r in results),
-               "arm_collision_episodes": sum(bool(r["arm_collisions"]) for r in results),
-               "limit_violation_episodes": sum(any(r.get("limit_violations", {}).values()) for r in results),
-               "episodes_detail": results}
-    (out / "eval.json").write_text(json.dumps(summary, indent=1, default=str))
+        interrupted = res["exit_code"] == INTERRUPTED_EXIT
+        if not interrupted:
+            results.append(res)
+            marks = "".join("+" if s["reached"] else "-" for s in res["stages"])
+            say(f"[agrt eval] {i + 1}/{episodes} seed {seed + i}: stages {marks} {res['failure']} "
+                f"({res['wall_s']:.0f} s; {res['reason'][:90]})")
+        summary = _summary(task.name, robot, variant, seed, results, time.monotonic() - t0, interrupted)
+        (out / "eval.json").write_text(json.dumps(summary, indent=1, default=str))
+        if interrupted:
+            say(f"[agrt eval] interrupted in episode {i + 1}/{episodes} (seed {seed + i}, not counted); "
+                f"{len(results)} episode(s) reported")
+            break
     say(table(task.name, {variant: results}))
     say(f"[agrt eval] failures: {summary['failures']}; arm collisions in {summary['arm_collision_episodes']} "
         f"episodes, limit violations in {summary['limit_violation_episodes']}; {summary['wall_s']:.0f} s total; "
         f"report {out / 'eval.json'}")
     return summary
+
+
+def _summary(task_name: str, robot: str, variant: str, seed: int, results: list[dict], wall_s: float,
+             interrupted: bool) -> dict:
+    return {"task": task_name, "robot": robot, "variant": variant, "episodes": len(results), "seed": seed,
+            "interrupted": interrupted, "wall_s": round(wall_s, 1),
+            "stage_successes": [sum(r["stages"][k]["reached"] for r in results) for k in range(3)],
+            "failures": _count(r["failure"] for r in results),
+            "arm_collision_episodes": sum(bool(r["arm_collisions"]) for r in results),
+            "limit_violation_episodes": sum(any(r.get("limit_violations", {}).values()) for r in results),
+            "episodes_detail": results}
 
 
 def _count(items) -> dict:
@@ -156,5 +174,9 @@ def add_parser(sub) -> None:
     e.add_argument("--no-active-vision", action="store_true", help="fixed-head variant of the reference policy")
     e.add_argument("--out", type=Path, help="output directory (default runs/eval-...)")
     e.add_argument("--base-port", type=int, help="bus base port (default: the rig's)")
-    e.set_defaults(func=lambda a: 0 if run_eval(a.task, a.robot, a.episodes, a.seed, not a.no_active_vision,
-                                                  a.out, a.base_port) else 1)
+    e.set_defaults(func=_main)
+
+
+def _main(a) -> int:
+    summary = run_eval(a.task, a.robot, a.episodes, a.seed, not a.no_active_vision, a.out, a.base_port)
+    return INTERRUPTED_EXIT if summary["interrupted"] else 0
