@@ -77,6 +77,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         self.dof = robot.dof
         self.q_min_rad, self.q_max_rad = robot.q_min_rad, robot.q_max_rad
         self.v_max_rad_s, self.a_max_rad_s2 = robot.v_max_rad_s, robot.a_max_rad_s2
+        self.j_max_rad_s3 = robot.j_max_rad_s3
         self.has_gripper = robot.gripper.kind != "none"
         self.loop = RateLoop(robot.native_rate_hz, self.params.spin_s, self.params.realtime_priority)
         self.period_s = self.loop.period_ns / 1e9
@@ -102,6 +103,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         self._accepting = True
         self._pending: Setpoint | None = None
         self._active: Setpoint | None = None
+        self._jerk = np.zeros(self.dof)  # rad/s³, the active setpoint's extrapolation jerk
         self._t_applied_s = 0.0  # monotonic time the active setpoint was accepted
         self._wd_armed = False
         self._last_rx_seq = -1

@@ -97,3 +97,38 @@ def test_check_limits_reports_velocity_and_acceleration(tmp_path):
     v = check_limits(load_sim_log(tmp_path / "bad.jsonl"), UR5)
     assert any(x.startswith("velocity of joint 'shoulder_lift_joint'") for x in v)
     assert any(x.startswith("acceleration of joint 'shoulder_lift_joint'") for x in v)
+
+
+def _sp(seq: int, t_s: float, q, dq, ddq, plan_id: int = 1):
+    from agrt.bus.messages import Setpoint
+
+    t_ns = int(t_s * 1e9)
+    return Setpoint("manip", seq, t_ns, t_ns + 50_000_000, np.asarray(q, float), np.asarray(dq, float),
+                    np.asarray(ddq, float), None, plan_id)
+
+
+def test_a_late_setpoint_is_extrapolated_along_its_acceleration_ramp_up_to_a_max():
+    """Constant-jerk profile a(t) = j t: the sample 8 ms after the last setpoint follows the
+    ramp (constant acceleration would be off by j tau^3 / 6), and stops ramping at a_max."""
+    d = SimArmDriver(UR5, "manip", BUS, {})
+    z, j = np.zeros(6), np.array([100.0, -100.0, 0, 0, 0, 0])  # rad/s³ (UR5 j_max is higher)
+
+    def state(t):  # q, dq, ddq of a(t) = j t from rest
+        return j * t ** 3 / 6, j * t ** 2 / 2, j * t
+
+    prev, cur = _sp(1, 0.010, *state(0.010)), _sp(2, 0.012, *state(0.012))
+    jerk = d._jerk_between(prev, cur)
+    np.testing.assert_allclose(jerk, j, rtol=1e-9)
+    q, dq, ddq = d._sample(cur, int(0.020 * 1e9), jerk)
+    q_true, dq_true, ddq_true = state(0.020)
+    np.testing.assert_allclose(q, q_true, atol=1e-12)
+    np.testing.assert_allclose(ddq, ddq_true, atol=1e-9)
+    q_const, _, _ = d._sample(cur, int(0.020 * 1e9), z)
+    assert np.abs(q_const - q_true).max() > 50 * np.abs(q - q_true).max() + 1e-9
+    # near a_max the ramp ends at the limit; another plan or a stale pair gives no jerk
+    a_max = UR5.a_max_rad_s2
+    high = _sp(3, 0.1, z, z, a_max - 0.1)
+    _, _, ddq = d._sample(high, int(0.2 * 1e9), np.full(6, 100.0))
+    np.testing.assert_allclose(ddq, a_max, atol=1e-9)
+    assert not d._jerk_between(prev, _sp(4, 0.012, *state(0.012), plan_id=2)).any()
+    assert not d._jerk_between(prev, _sp(5, 0.2, *state(0.2))).any()
