@@ -4,10 +4,15 @@ evaluated episode through the whole dry-run path (slow)."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
 
+from agrt.config.load import REPO_ROOT
 from agrt.geometry import make_T, rot_x
 from agrt.tasks.eval import classify, run_eval, table
 from agrt.tasks.scene import sample_scene
@@ -106,3 +111,28 @@ def test_one_book_episode_through_agrt_eval(tmp_path, bus_cfg):
     assert (tmp_path / "ep_000" / "picture.png").stat().st_size > 10_000
     assert any("Stage 1" in x for x in lines) and any("1/1 seed 101" in x for x in lines)
     assert ep["stages"][0]["reached"], ep  # the book at least reaches the shelf
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_agrt_eval_after_the_interrupted_episode(tmp_path, bus_cfg):
+    """SIGINT during episode 1 of 3: the runtime stops the arms (deploy's exit 130), the
+    evaluation stops there, says so, and eval.json counts no episode (none finished)."""
+    out = tmp_path / "ev"
+    p = subprocess.Popen([sys.executable, "-m", "agrt.cli", "eval", "--task", "bread", "--robot", "ur5",
+                          "--episodes", "3", "--seed", "5", "--out", str(out), "--base-port", str(bus_cfg.base_port)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO_ROOT)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "ep_000" / "manip.jsonl").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)  # inside the episode
+        p.send_signal(signal.SIGINT)
+        text, _ = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, text[-2000:]
+    assert "interrupted in episode 1/3" in text
+    report = json.loads((out / "eval.json").read_text())
+    assert report["interrupted"] is True and report["episodes"] == 0
+    assert not (out / "ep_001").exists()
