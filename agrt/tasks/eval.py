@@ -125,7 +125,7 @@ def run_eval(task_name: str, robot: str, episodes: int, seed: int, active_vision
     say(f"[agrt eval] {task.name} on {robot}, {variant}, {episodes} episodes from seed {seed} -> {out}")
     results: list[dict] = []
     t0 = time.monotonic()
-    summary: dict = {}
+    summary = _summary(task.name, robot, variant, seed, results, 0.0, False)
     for i in range(episodes):
         res = run_episode(task, robot, policy_path, seed + i, out / f"ep_{i:03d}", base_port)
         interrupted = res["exit_code"] == INTERRUPTED_EXIT

@@ -11,8 +11,8 @@ is loaded once per episode):
   view, the task's nominal target (the prior: where it usually is);
 - object path, by where the object is (so consecutive chunks agree): low and away from the
   target -> approach waypoint A, then align L (target + align_dz up), then down to the target F;
-  at a safe height (once: then for the rest of the episode) -> L then F; below L within ``descend_box`` (|dx|, |dy|) of F -> straight
-  down onto F. Poses along the path at
+  at a safe height (once there: for the rest of the episode) -> L then F; below L within
+  ``descend_box`` (|dx|, |dy|) of F -> straight down onto F. Poses along the path at
   ``speed`` with steps due at t_obs + k dt; the object is tilted about its x axis in
   proportion to the progress from L to F (pouring), otherwise kept upright;
 - head (relative to the head at t_obs): while the target is unseen, an orbit about an axis
@@ -58,10 +58,10 @@ class TaskPolicy(nn.Module):
         self.register_buffer("mem_target", torch.zeros(3))
         self.register_buffer("has_mem", torch.tensor(False))
         # Episode memory: the object has been up at the safe height (or at A) once. The height
-        # estimate reads a few cm low while the gripper hides the object's top, and a fresh
-        # "low -> via A" decision each chunk then swings the object between A and L forever.
+        # estimate reads a few cm low when the object's top is out of view, and a fresh
+        # "low -> via A" decision each chunk then swung the object between A and L until timeout.
         self.register_buffer("was_safe", torch.tensor(False))
-        self.register_buffer("views", torch.tensor(0))  # observations that saw the target so far
+        self.register_buffer("views", torch.tensor(0))  # observations with a whole, clear view of the target
         self.reveal_views = int(p.reveal_views)
         axis = torch.tensor(p.orbit_axis_head, dtype=torch.float32)
         self.register_buffer("orbit_axis", axis / torch.linalg.vector_norm(axis))
@@ -191,7 +191,7 @@ class TaskPolicy(nn.Module):
         self.has_mem.copy_(self.has_mem | clear)
         F = torch.where(self.has_mem, self.mem_target, torch.where(seen, F_obs, self.nominal))
         self.views.copy_(self.views + clear.to(self.views.dtype))
-        target_seen = (self.has_mem | (seen & whole)) & (self.views >= self.reveal_views)
+        target_seen = self.views >= self.reveal_views  # (views >= 1 implies has_mem)
         start, wps = self.phase_start(p0, F)
         p = self.sample(start, wps)  # (T, 3)
         obj = torch.cat([p, self.orientations(p, F)], dim=1)  # (T, 9)
