@@ -26,6 +26,16 @@ log = logging.getLogger("agrt.streamer")
 STATUS_EVERY_TICKS = 20
 
 
+def stopping_point(q_rad, dq_rad_s, a_max_rad_s2, j_max_rad_s3, q_min_rad, q_max_rad) -> np.ndarray:
+    """Where an arm at (q, dq) comes to rest when it brakes now (rad), conservatively: all joints
+    decelerate together along the current joint-space direction, the slowest one at a_max
+    (travel dq t_stop / 2), after the acceleration ramp-in a_max / j_max at full speed."""
+    dq = np.asarray(dq_rad_s, float)
+    t_stop_s = float(np.max(np.abs(dq) / a_max_rad_s2))
+    t_ramp_s = float(np.max(np.asarray(a_max_rad_s2) / np.asarray(j_max_rad_s3)))
+    return np.clip(np.asarray(q_rad, float) + dq * (0.5 * t_stop_s + t_ramp_s), q_min_rad, q_max_rad)
+
+
 class Streamer:
     def __init__(self, rig, bus, kin: dict, scene, linger_s: float = 2.0):
         self.rig, self.bus, self.kin, self.scene = rig, bus, kin, scene
@@ -124,6 +134,8 @@ class Streamer:
             contacts = self.scene.check({r: v[0] for r, v in q.items()})
             if contacts:
                 self._stop_all(f"collision predicted at the setpoint: {contacts[0].a} vs {contacts[0].b}", True)
+            elif self.stopped is None:  # every tick: a fast arm's stopping point moves ~2 cm in 10 ms
+                self._check_stopping_points(q)
         deadline = t_ns + int(self.cfg.setpoint_deadline_s * 1e9)
         for r, (qr, dq, ddq) in q.items():
             tr = self.trackers[r]
@@ -133,6 +145,22 @@ class Streamer:
             sp = Setpoint(r, self.seq[r], tr.t_cmd_ns, deadline, qr, dq, ddq, tr.gripper,
                           -1 if tr.plan_id is None else tr.plan_id)
             self._pubs[r].put(sp.encode())
+
+    def _check_stopping_points(self, q: dict) -> None:
+        """Stop now if the arms could no longer stop short of a contact: the next setpoint alone
+        sees the padding only 2 ms ahead, and a fast arm brakes over several cm (a Rizon 4
+        swinging its shoulder at 1.3 rad/s went 5 cm past that check into the cup)."""
+        moving = {r: v for r, v in q.items() if np.any(np.abs(v[1]) > 1e-6)}
+        if not moving:
+            return
+        q_rest = {r: v[0] for r, v in q.items()}
+        for r, (qr, dq, _) in moving.items():
+            c = self.kin[r].config
+            q_rest[r] = stopping_point(qr, dq, c.a_max_rad_s2, c.j_max_rad_s3, c.q_min_rad, c.q_max_rad)
+        contacts = self.scene.check(q_rest)
+        if contacts:
+            self._stop_all(f"collision predicted before the arms could stop (braking now from the "
+                           f"setpoint): {contacts[0].a} vs {contacts[0].b}", True)
 
     def _mode(self) -> str:
         modes = {t.mode for t in self.trackers.values()}

@@ -1,0 +1,63 @@
+"""The streamer's collision guard: a fast arm is stopped while it can still stop short of a
+contact, not when its next setpoint (2 ms ahead) touches the padding. Real zenoh loopback
+session, real tracker, real fcl scene; the arms exist only as setpoints (no driver)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agrt.bus.session import Bus
+from agrt.config import load_rig
+from agrt.runtime.assemble import build_arms, build_scene
+from agrt.streamer.plan import JointPlan
+from agrt.streamer.process import Streamer, stopping_point
+
+
+def test_stopping_point_is_the_braking_travel_along_the_motion():
+    a, j = np.array([4.0, 8.0]), np.array([160.0, 320.0])
+    q = np.array([0.1, -0.2])
+    assert np.array_equal(stopping_point(q, np.zeros(2), a, j, -np.ones(2), np.ones(2)), q)
+    dq = np.array([1.6, -0.8])  # joint 0 is the slowest to stop: 0.4 s at 4 rad/s^2
+    expect = q + dq * (0.5 * 0.4 + 0.025)
+    np.testing.assert_allclose(stopping_point(q, dq, a, j, -np.ones(2), np.ones(2)), expect)
+    np.testing.assert_allclose(stopping_point(q, 10 * dq, a, j, -np.ones(2), np.ones(2))[0], 1.0)  # clipped
+
+
+def _toward_the_table(rig, kin, scene):
+    """A fast shoulder move from home that ends with the gripper in the table."""
+    k = kin["manip"]
+    home = {r: np.asarray(kk.config.home_rad, float) for r, kk in kin.items()}
+    for sign in (1.0, -1.0):
+        for d in np.linspace(0.2, 1.5, 14):
+            q = home["manip"].copy()
+            q[1] += sign * d
+            if scene.check({**home, "manip": q}):
+                return home, q
+    raise AssertionError(f"no shoulder move of {k.config.name} reaches the table")
+
+
+def test_a_fast_arm_heading_into_the_table_stops_before_touching_it(bus_cfg):
+    rig = load_rig(None, manipulator="ur5").model_copy(update={"bus": bus_cfg})
+    kin = build_arms(rig)
+    scene, bare = build_scene(rig, kin), build_scene(rig, kin, padding_m=0.0)
+    home, q_hit = _toward_the_table(rig, kin, scene)
+    q_goal = home["manip"] + 2.0 * (q_hit - home["manip"])  # aimed well into the table
+    with Bus(rig.bus, "streamer") as bus:
+        s = Streamer(rig, bus, kin, scene)
+        for r, q in home.items():
+            s.trackers[r].reset(q)
+        t0 = 10_000_000_000
+        dt = int(s.dt_s * 1e9)
+        s.trackers["manip"].set_plan(JointPlan(np.array([t0 + 10 * dt, t0 + 200 * dt]),
+                                               np.stack([home["manip"], q_goal])), t0)
+        touched, t = [], t0
+        for _ in range(1500):  # 3 s of ticks
+            t += dt
+            s._setpoints(t)
+            s.ticks += 1
+            q_now = {r: tr.state[0] for r, tr in s.trackers.items()}
+            if bare.check(q_now):
+                touched.append(s.ticks)
+    assert s.stopped is not None and "before the arms could stop" in s.stopped, s.stopped
+    assert not any(tr.is_moving for tr in s.trackers.values())
+    assert touched == [], f"the arm touched the table at ticks {touched[:3]}"
