@@ -157,12 +157,6 @@ class StreamerConfig(StrictModel):
     spin_s: float = Field(default=0.0004, ge=0, le=0.005)
     realtime_priority: int = Field(default=50, ge=0, le=99)  # 0 = do not ask for SCHED_FIFO
     runtime_timeout_s: float = Field(default=0.3, gt=0, le=5)
-    # Fraction of each joint's a_max the tracker plans with. A late setpoint makes a driver
-    # extrapolate at constant acceleration through a jerk ramp and re-sync when the next one
-    # arrives: on a loaded 2-core machine up to 18 % over a UR5's a_max in a 10 ms window. Less
-    # than 1 buys headroom for that but the arm then lags the policy's waypoints (Rizon 4 dry
-    # run at 0.85 or 0.93: 7-8 mm misses in half the runs, vs <= 2 mm at 1.0), so 1.0 is default.
-    accel_margin: float = Field(default=1.0, gt=0, le=1.0)
 
 
 class PlannerConfig(StrictModel):

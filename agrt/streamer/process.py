@@ -42,8 +42,7 @@ class Streamer:
         self.cfg = rig.streamer
         self.roles = list(kin)
         self.dt_s = 1.0 / self.cfg.rate_hz
-        self.trackers = {r: RuckigTracker(k.config.dof, self.dt_s, k.config.v_max_rad_s,
-                                          k.config.a_max_rad_s2 * self.cfg.accel_margin,
+        self.trackers = {r: RuckigTracker(k.config.dof, self.dt_s, k.config.v_max_rad_s, k.config.a_max_rad_s2,
                                           k.config.j_max_rad_s3, k.config.q_min_rad, k.config.q_max_rad)
                          for r, k in kin.items()}
         self.linger_ns = int(linger_s * 1e9)
