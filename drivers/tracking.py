@@ -27,6 +27,10 @@ EVENT_HOLD_S = 1.0  # a rejection/clamp message stays in ArmState.faults this lo
 MAX_EVENTS = 8
 MAX_CATCHUP_TICKS = 1000  # a stop ramp advances by every tick of the schedule, also skipped ones
 JERK_PAIR_MAX_S = 0.02  # two setpoints further apart than this give no jerk estimate
+# The ramp is followed this long, then the acceleration is held: a jerk phase is short, and a
+# Rizon 4 sim (10 ms ticks) extrapolating 40 ms along one ran 5 mrad past the stream and its
+# stop ramp spiked at 58 rad/s² on the re-sync. 8 ms keeps the gain measured on UR5 logs.
+JERK_HORIZON_S = 0.008
 
 
 class TrackingMixin:
@@ -160,13 +164,14 @@ class TrackingMixin:
     def _sample(self, sp: Setpoint, t_sched_ns: int,
                 jerk: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, dq, ddq) at the tick: ``sp`` extrapolated with ``jerk`` (default: the active
-        setpoint's) until the acceleration reaches +-a_max, then at that acceleration."""
+        setpoint's) for at most ``JERK_HORIZON_S`` and until the acceleration reaches +-a_max,
+        then at that acceleration."""
         tau = (t_sched_ns - sp.t_ns) / 1e9  # < 0 (a setpoint ahead of the tick): constant acceleration
         j = self._jerk if jerk is None else jerk
         a0 = np.clip(sp.ddq_rad_s2, -self.a_max_rad_s2, self.a_max_rad_s2)
         with np.errstate(divide="ignore", invalid="ignore"):
             t_sat = np.where(j > 0, (self.a_max_rad_s2 - a0) / j, np.where(j < 0, (-self.a_max_rad_s2 - a0) / j, 0.0))
-        t1 = np.clip(t_sat, 0.0, max(tau, 0.0))  # (dof,) time on the ramp
+        t1 = np.clip(t_sat, 0.0, min(max(tau, 0.0), JERK_HORIZON_S))  # (dof,) time on the ramp
         t2 = tau - t1  # then at constant acceleration a1
         a1 = a0 + j * t1
         v1 = sp.dq_rad_s + a0 * t1 + 0.5 * j * t1 * t1

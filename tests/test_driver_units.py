@@ -130,5 +130,10 @@ def test_a_late_setpoint_is_extrapolated_along_its_acceleration_ramp_up_to_a_max
     high = _sp(3, 0.1, z, z, a_max - 0.1)
     _, _, ddq = d._sample(high, int(0.2 * 1e9), np.full(6, 100.0))
     np.testing.assert_allclose(ddq, a_max, atol=1e-9)
+    # a long extrapolation follows the ramp for JERK_HORIZON_S only, then holds the acceleration
+    from drivers.tracking import JERK_HORIZON_S
+
+    _, _, ddq = d._sample(cur, int((0.012 + 0.05) * 1e9), jerk)
+    np.testing.assert_allclose(ddq, j * (0.012 + JERK_HORIZON_S), atol=1e-9)
     assert not d._jerk_between(prev, _sp(4, 0.012, *state(0.012), plan_id=2)).any()
     assert not d._jerk_between(prev, _sp(5, 0.2, *state(0.2))).any()
