@@ -31,6 +31,9 @@ JERK_PAIR_MAX_S = 0.02  # two setpoints further apart than this give no jerk est
 # Rizon 4 sim (10 ms ticks) extrapolating 40 ms along one ran 5 mrad past the stream and its
 # stop ramp spiked at 58 rad/s² on the re-sync. 8 ms keeps the gain measured on UR5 logs.
 JERK_HORIZON_S = 0.008
+# Slack of the resume check (_resume_gap) beyond what the limits reach in the elapsed ticks.
+RESUME_DQ_TOL_RAD_S = 1e-3
+RESUME_Q_TOL_RAD = 1e-4
 
 
 class TrackingMixin:
@@ -96,10 +99,14 @@ class TrackingMixin:
             return self._reject("stale", f"setpoint seq {sp.seq}: t_ns is {tau_s * 1e3:+.1f} ms from the tick "
                                          f"(at most {self.params.extrapolate_max_s * 1e3:.0f} ms; clock skew?)")
         jerk = self._jerk_between(self._active, sp)
-        q, _, _ = self._sample(sp, t_sched_ns, jerk)
+        q, dq, _ = self._sample(sp, t_sched_ns, jerk)
         jump = self._jump(q, tick, sp.seq)
         if jump:
             return self._reject("jump", jump)
+        if self._motion in ("stopping", "holding"):
+            gap = self._resume_gap(q, dq, tick, sp.seq)
+            if gap:
+                return self._reject("resume", gap)
         self._active, self._jerk, self._t_applied_s, self._wd_armed = sp, jerk, time.monotonic(), True
         self.last_applied_seq = sp.seq
         if sp.gripper_m is not None and self.has_gripper:
@@ -192,6 +199,31 @@ class TrackingMixin:
         return (f"setpoint seq {seq}: joint '{self.robot.joint_names[j]}' jumps {d[j]:.3f} rad from the "
                 f"commanded {self.cmd.q_rad[j]:.3f} rad (reach {reach[j]:.3f} rad); a stream must "
                 "continue from the driver's commanded state")
+
+    def _resume_gap(self, q: np.ndarray, dq: np.ndarray, tick: int, seq: int) -> str:
+        """A stream may resume a stopping or holding arm only from where the driver's own
+        command is: the velocity reachable within the ticks since the last command, and while
+        braking also the position (a stream that ran on while its setpoints were late would
+        step the arm by its lead: 14 rad/s² in 10 ms on a loaded dry run). "" if it may."""
+        dt_s = self.period_s * max(1, tick - self.cmd.tick)
+        dv_max = self.a_max_rad_s2 * dt_s * (1.0 + self.params.vel_tol) + RESUME_DQ_TOL_RAD_S
+        dv = np.abs(dq - self.cmd.dq_rad_s)
+        if np.any(dv > dv_max):
+            j = int(np.argmax(dv - dv_max))
+            return (f"setpoint seq {seq}: joint '{self.robot.joint_names[j]}' at {dq[j]:+.3f} rad/s cannot resume "
+                    f"the {self.mode} arm at {self.cmd.dq_rad_s[j]:+.3f} rad/s (reach {dv_max[j]:.3f} rad/s); "
+                    "restart the stream from the driver's commanded state")
+        if self._motion != "stopping":
+            return ""
+        q_pred = self.cmd.q_rad + self.cmd.dq_rad_s * dt_s
+        dq_max = 0.5 * self.a_max_rad_s2 * dt_s * dt_s * (1.0 + self.params.vel_tol) + RESUME_Q_TOL_RAD
+        d = np.abs(q - q_pred)
+        if np.any(d > dq_max):
+            j = int(np.argmax(d - dq_max))
+            return (f"setpoint seq {seq}: joint '{self.robot.joint_names[j]}' is {d[j] * 1e3:.2f} mrad from where "
+                    f"the braking arm goes (reach {dq_max[j] * 1e3:.2f} mrad); restart the stream from the "
+                    "driver's commanded state")
+        return ""
 
     def _limit_violation(self, q: np.ndarray, what: str) -> str:
         tol = self.params.limit_tol_rad
@@ -287,4 +319,5 @@ class TrackingMixin:
         q, dq, eff, grip = self._meas
         self._state_seq += 1
         return ArmState(self.arm, self._state_seq, t_meas_ns, q, dq, eff, grip, self.mode, self._faults(),
-                        self.last_applied_seq, self.clamps, self.rejected, self.watchdog_trips)
+                        self.last_applied_seq, self.clamps, self.rejected, self.watchdog_trips,
+                        self.cmd.q_rad.copy())

@@ -365,9 +365,14 @@ def test_velocity_clamps_are_counted(ht):
     st = ht.wait_state(lambda s: s.clamps >= 1)
     names = ht.robot.joint_names
     assert any(f"clamped position step of '{names[0]}'" in f for f in st.faults)
-    clamps = ht.wait_state(lambda s: s.mode == "holding").clamps  # each lagging tick counts
+    st = ht.wait_state(lambda s: s.mode == "holding")  # each lagging tick counts
     dq = np.zeros(ht.robot.dof)
     dq[1] = 2.0 * ht.robot.v_max_rad_s[1]
+    ht.send(ht.last.q_rad, dq)  # a holding arm does not jump to a speed: rejected, not clamped
+    st = ht.wait_state(lambda s: s.rejected > st.rejected and any("cannot resume the holding arm" in f for f in s.faults))
+    assert st.mode == "holding"
+    sp = ht.send(ht.last.q_rad)  # from rest it tracks again; then the over-limit speed is clamped
+    clamps = ht.wait_state(lambda s: s.last_applied_seq == sp.seq and s.mode == "tracking").clamps
     ht.send(ht.last.q_rad, dq)
     st = ht.wait_state(lambda s: s.clamps > clamps and any(f"velocity of '{names[1]}'" in f for f in s.faults))
     ht.wait_state(lambda s: s.mode == "holding", 2.0)
@@ -410,6 +415,38 @@ def test_silent_stream_trips_watchdog_decelerates_within_limits_and_holds(h):
     assert len(hold) >= 3
     np.testing.assert_allclose(hold, hold[-1:].repeat(len(hold), 0))  # holding still
     np.testing.assert_allclose(h.last.q_rad, hold[-1], atol=max(1e-9, h.spec.q_meas_tol_rad))
+
+
+def test_a_stream_that_ran_on_while_late_cannot_resume_a_braking_arm(h):
+    """The stream pauses past its expiry while the arm is at speed, then continues where its
+    plan is by now: the driver keeps braking (rejects it as a resume) instead of stepping the
+    arm, comes to rest within its limits, and tracks again a stream from its commanded state."""
+    q0 = h.enable()
+    r = h.robot
+    v = np.zeros(r.dof)
+    v[0] = 0.5 * r.v_max_rad_s[0]
+    T_acc = 0.2
+
+    def plan(t):  # cosine velocity ramp to v, then constant velocity
+        if t < T_acc:
+            w = np.pi / T_acc
+            return (q0 + v * 0.5 * (t - np.sin(w * t) / w), v * 0.5 * (1 - np.cos(w * t)),
+                    v * 0.5 * w * np.sin(w * t))
+        return q0 + v * (t - 0.5 * T_acc), v, 0 * v
+
+    h.stream(plan, T_acc + 0.1)
+    rej = h.last.rejected
+    pause_s = h.driver.params.extrapolate_max_s + 0.03
+    time.sleep(pause_s)  # past extrapolate_max_s: the driver starts braking
+    h.stream(lambda t: plan(T_acc + 0.1 + pause_s + t), 0.1)
+    st = h.wait_state(lambda s: s.mode == "holding", 2.0)
+    assert st.rejected > rej and any("cannot resume" in f or "braking arm goes" in f for f in st.faults), st.faults
+    log = h.commands()
+    after = np.arange(len(log["seq"])) > np.nonzero(log["src"] == "setpoint")[0].max()
+    assert set(log["src"][after]) <= {"ramp", "hold"}  # nothing of the resumed stream applied
+    assert check_limits(log, r, a_sources=("ramp", "hold")) == []
+    sp = h.send(st.q_cmd_rad)  # the stream restarted where the driver is
+    assert h.wait_state(lambda s: s.last_applied_seq == sp.seq).mode == "tracking"
 
 
 def test_estop_latches_until_clear_fault(ht):

@@ -101,9 +101,12 @@ def _rest_after(log, t_ns, robot, settle_s):
     t, dq = log["t_ns"][sel], log["dq_cmd"][sel]
     assert len(t) > 10, "no commands after the event: the driver did not keep holding"
     at_rest = np.all(np.abs(dq) < 1e-6, axis=1)
-    first_rest = int(np.argmax(at_rest))
-    assert at_rest[first_rest] and np.all(at_rest[first_rest:]), "arm did not come to rest and hold"
-    assert (t[first_rest] - t_ns) / 1e9 <= settle_s
+    # The arm may be at rest at t_ns and still start a plan accepted before the event (the
+    # streamer runs it until it notices): what counts is the last moving command.
+    assert at_rest[-1], "arm did not come to rest and hold"
+    moving = np.flatnonzero(~at_rest)
+    t_rest = t[moving[-1] + 1] if len(moving) else t[0]
+    assert (t_rest - t_ns) / 1e9 <= settle_s, f"still moving {(t_rest - t_ns) / 1e9:.3f} s after the event"
     # The deceleration stayed within the limits (10 ms differences of the applied commands).
     part = {k: (v[sel] if isinstance(v, np.ndarray) and len(v) == len(sel) else v) for k, v in log.items()}
     assert command_limit_violations(part, robot) == []

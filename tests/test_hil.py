@@ -80,7 +80,9 @@ def test_a_failed_check_gives_exit_1_and_names_it(tmp_path):
     (s,) = doc["scenarios"]
     assert not doc["passed"] and s["status"] == "fail"
     c = _checks(s)["detect_s"]
-    assert not c["ok"] and c["threshold"] == 0.01 and c["value"] >= 0.05  # the real stop, after the deadline
+    # The real stop, at the deadline: the driver stamps its state at the tick's scheduled time,
+    # up to one 2 ms period before the tick that noticed the expiry.
+    assert not c["ok"] and c["threshold"] == 0.01 and c["value"] >= s["metrics"]["expiry_s"] - 0.002
     assert "!detect_s" in r.stdout and "FAIL" in r.stdout
     assert _checks(s)["rest_s"]["ok"]  # its default follows the override; the arm still came to rest
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from agrt.errors import DecodeError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: arm_state.q_cmd_rad
 ALLOWED_DTYPES = {"<f4", "<f8", "<i4", "<i8", "|u1", "<u2"}
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
 

@@ -79,6 +79,7 @@ class ArmState(Message):
         "clamps": I64,
         "rejected": I64,
         "watchdog_trips": I64,
+        "q_cmd_rad": Arr("f", ("n",), optional=True),
     }
     arm: str
     seq: int
@@ -93,6 +94,7 @@ class ArmState(Message):
     clamps: int = 0
     rejected: int = 0
     watchdog_trips: int = 0
+    q_cmd_rad: np.ndarray | None = None  # (n,) the driver's last command: where a resumed stream starts
 
 
 @dataclass

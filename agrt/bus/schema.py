@@ -96,8 +96,11 @@ class Arr:
     kind: str
     shape: tuple
     allow_nan: bool = False
+    optional: bool = False  # None allowed
 
-    def check(self, v: Any, name: str, dims: dict[str, int]) -> np.ndarray:
+    def check(self, v: Any, name: str, dims: dict[str, int]) -> np.ndarray | None:
+        if v is None and self.optional:
+            return None
         a = decode_array(v, name)
         if a.dtype.kind != self.kind:
             raise DecodeError(f"field '{name}': dtype {a.dtype.str} is not of kind '{self.kind}'")

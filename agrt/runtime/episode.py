@@ -56,6 +56,7 @@ class EpisodeReport:
     chunks_clipped: int = 0
     chunks_rejected: int = 0
     rejections: list[str] = field(default_factory=list)
+    stops: list[tuple[int, str]] = field(default_factory=list)  # (t_ns, reason) of every streamer stop
     skipped: Counter = field(default_factory=Counter)
     termination_p: list[float] = field(default_factory=list)
     latency: dict = field(default_factory=dict)

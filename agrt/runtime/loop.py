@@ -63,7 +63,10 @@ class Runtime:
             raise SafetyStop(reason)
 
     def command_streamer(self, command: str, reason: str) -> None:
-        self._pub_cmd.put(StreamerCommand(command, reason, now_ns()).encode())
+        t_ns = now_ns()
+        if command == "stop":
+            self.report.stops.append((t_ns, reason))
+        self._pub_cmd.put(StreamerCommand(command, reason, t_ns).encode())
 
     async def _sleep_until(self, t_ns: int) -> None:
         while now_ns() < t_ns:

@@ -27,14 +27,26 @@ def _at_rest(log: dict, t_ns: int) -> bool:
     return bool(np.all(np.abs(log["dq_cmd"][i]) < 1e-3))  # rad/s
 
 
-def reached_waypoints(report: dict) -> list[tuple[dict, np.ndarray]]:
-    """(chunk, mask of reached waypoints) for every policy chunk."""
+def driver_stops(log: dict) -> list[int]:
+    """Times (ns) a simulated driver began stopping or holding on its own (e.g. its stream expired)."""
+    return [int(t) for t, text in log["events"] if text.startswith(("mode stopping", "mode holding"))]
+
+
+def reached_waypoints(report: dict, extra_stops_ns=()) -> list[tuple[dict, np.ndarray]]:
+    """(chunk, mask of reached waypoints) for every policy chunk: due before the next chunk
+    replaced it, before the runtime told the streamer to stop (a skipped step holds the arms),
+    before any of ``extra_stops_ns`` (drivers that stopped by themselves) and before the
+    episode stopped."""
     chunks = [c for c in report["chunks"] if c["kind"] == "policy"]
     t_stop = next((t for s, t in report["states"] if s in ("terminate", "hold", "aborted")), None)
+    t_holds = np.sort(np.asarray([t for t, _ in report.get("stops", [])] + list(extra_stops_ns), dtype=np.int64))
     out = []
     for i, c in enumerate(chunks):
         t = np.asarray(c["t_ns"], dtype=np.int64)
         t_next = chunks[i + 1]["sent_ns"] if i + 1 < len(chunks) else (t_stop or t[-1])
+        k = int(np.searchsorted(t_holds, c["sent_ns"], side="right"))
+        if k < len(t_holds):
+            t_next = min(t_next, int(t_holds[k]))
         out.append((c, t <= t_next))
     return out
 
@@ -50,7 +62,8 @@ def placement_errors(run_dir: Path, kin: dict, T_obj_ee: np.ndarray) -> dict[str
     T_ee_obj = inv_T(T_obj_ee)
     errs: dict[str, list[float]] = {"obj_pos": [], "obj_rot": [], "neck_pos": [], "neck_rot": [],
                                     "catch_up_pos": []}
-    for c, mask in reached_waypoints(report):
+    stops = driver_stops(logs[MANIP]) + driver_stops(logs[NECK])
+    for c, mask in reached_waypoints(report, stops):
         t = np.asarray(c["t_ns"], dtype=np.int64)[mask]
         if len(t) == 0:
             continue

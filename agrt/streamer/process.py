@@ -26,14 +26,27 @@ log = logging.getLogger("agrt.streamer")
 STATUS_EVERY_TICKS = 20
 
 
-def stopping_point(q_rad, dq_rad_s, a_max_rad_s2, j_max_rad_s3, q_min_rad, q_max_rad) -> np.ndarray:
-    """Where an arm at (q, dq) comes to rest when it brakes now (rad), conservatively: all joints
-    decelerate together along the current joint-space direction, the slowest one at a_max
-    (travel dq t_stop / 2), after the acceleration ramp-in a_max / j_max at full speed."""
+BRAKE_MARGIN = 1.2  # on the braking travel: seed 106 of the Rizon 4 pour went 7 % past the estimate
+# Below this braking travel (rad, every joint) the per-setpoint check (padding 1 cm) covers the
+# stop, and the extra fcl query (~0.14 ms) is skipped: it is most of a loaded 2 ms tick.
+BRAKE_CHECK_MIN_RAD = 0.005
+
+
+def stopping_point(q_rad, dq_rad_s, a_max_rad_s2, j_max_rad_s3, q_min_rad, q_max_rad,
+                   ddq_rad_s2=None) -> np.ndarray:
+    """Where an arm at (q, dq, ddq) comes to rest when it brakes now (rad), conservatively: all
+    joints decelerate together along the current joint-space direction, the slowest one at a_max
+    (travel dq t_stop / 2), after the acceleration ramp-in a_max / j_max during which the current
+    acceleration still adds ddq t_ramp / 2 of speed; the travel is scaled by BRAKE_MARGIN."""
     dq = np.asarray(dq_rad_s, float)
-    t_stop_s = float(np.max(np.abs(dq) / a_max_rad_s2))
     t_ramp_s = float(np.max(np.asarray(a_max_rad_s2) / np.asarray(j_max_rad_s3)))
-    return np.clip(np.asarray(q_rad, float) + dq * (0.5 * t_stop_s + t_ramp_s), q_min_rad, q_max_rad)
+    if ddq_rad_s2 is not None:
+        ddq = np.asarray(ddq_rad_s2, float)
+        speeding_up = np.sign(ddq) == np.sign(dq)  # braking joints only help: not counted
+        dq = dq + np.where(speeding_up, ddq, 0.0) * 0.5 * t_ramp_s
+    t_stop_s = float(np.max(np.abs(dq) / a_max_rad_s2))
+    travel = dq * (0.5 * t_stop_s + t_ramp_s) * BRAKE_MARGIN
+    return np.clip(np.asarray(q_rad, float) + travel, q_min_rad, q_max_rad)
 
 
 class Streamer:
@@ -48,6 +61,9 @@ class Streamer:
         self.linger_ns = int(linger_s * 1e9)
         self.inbox: deque = deque(maxlen=64)
         self.q_meas: dict[str, np.ndarray] = {}
+        self.drv_state: dict[str, ArmState] = {}
+        self._drv_tracking = {r: False for r in self.roles}  # driver seen tracking this stream
+        self.resync: dict[str, int] = {}  # role -> t_ns its driver was seen stopping by itself
         self.seq = {r: 0 for r in self.roles}
         self.stopped: str | None = None  # reason motion is stopped; plans ignored until resume
         self.faults: list[str] = []
@@ -76,8 +92,14 @@ class Streamer:
         b.alive_token(k.streamer_alive)
 
     def _on_state(self, st: ArmState) -> None:
-        if st.arm in self.trackers:
-            self.q_meas[st.arm] = st.q_rad
+        if st.arm not in self.trackers:
+            return
+        self.q_meas[st.arm], self.drv_state[st.arm] = st.q_rad, st
+        if st.mode == "tracking":
+            self._drv_tracking[st.arm] = True
+        elif st.mode in ("stopping", "holding") and self._drv_tracking[st.arm]:
+            self._drv_tracking[st.arm] = False  # it stopped on its own (stream expired, rejected)
+            self.inbox.append(("driver_stopped", st))
 
     def _on_runtime_alive(self, key: str, alive: bool) -> None:
         if alive:
@@ -98,7 +120,7 @@ class Streamer:
 
     def _handle(self, kind: str, m, t_ns: int) -> None:
         if kind == "plan":
-            if self.stopped is not None or self.faults:
+            if self.stopped is not None or self.faults or self.resync:
                 self.ignored_plans += 1
                 return
             for r in self.roles:
@@ -121,11 +143,17 @@ class Streamer:
                 self._stop_all(f"e-stop from {m.source}: {m.reason}", fault=True)
         elif kind == "lost":
             self._stop_all(f"driver {m.rsplit('/', 2)[-2]} disappeared", fault=True)
+        elif kind == "driver_stopped":
+            # Its command no longer follows ours: stop the others too, send it nothing until it
+            # holds, then restart its stream where it is (_resync_arms).
+            self.resync[m.arm] = t_ns
+            self._stop_all(f"driver {m.arm} stopped tracking the stream ({m.faults[0] if m.faults else m.mode})")
         elif kind == "runtime_lost":
             self._stop_all("runtime disappeared (liveliness lost)")
             self.runtime_lost_ns = self.runtime_lost_ns or t_ns
 
     def _setpoints(self, t_ns: int) -> None:
+        self._resync_arms()
         q = {}
         for r, tr in self.trackers.items():
             q[r] = tr.step(t_ns)
@@ -137,6 +165,8 @@ class Streamer:
                 self._check_stopping_points(q)
         deadline = t_ns + int(self.cfg.setpoint_deadline_s * 1e9)
         for r, (qr, dq, ddq) in q.items():
+            if r in self.resync:
+                continue
             tr = self.trackers[r]
             self.seq[r] += 1
             # Stamped with the time the commanded state belongs to (one tick ahead, on the
@@ -145,17 +175,28 @@ class Streamer:
                           -1 if tr.plan_id is None else tr.plan_id)
             self._pubs[r].put(sp.encode())
 
+    def _resync_arms(self) -> None:
+        """Restart the stream of an arm whose driver stopped by itself, at the driver's commanded
+        position, once that driver holds (a state newer than the stop) and our tracker is at rest."""
+        for r, t_flag_ns in list(self.resync.items()):
+            st, tr = self.drv_state.get(r), self.trackers[r]
+            if st is None or st.t_ns <= t_flag_ns or st.mode != "holding" or tr.is_moving:
+                continue
+            tr.reset(st.q_cmd_rad if st.q_cmd_rad is not None else st.q_rad)
+            del self.resync[r]
+            log.warning("driver %s holds: stream restarted at its commanded position", r)
+
     def _check_stopping_points(self, q: dict) -> None:
         """Stop now if the arms could no longer stop short of a contact: the next setpoint alone
         sees the padding only 2 ms ahead, and a fast arm brakes over several cm (a Rizon 4
         swinging its shoulder at 1.3 rad/s went 5 cm past that check into the cup)."""
-        moving = {r: v for r, v in q.items() if np.any(np.abs(v[1]) > 1e-6)}
-        if not moving:
-            return
-        q_rest = {r: v[0] for r, v in q.items()}
-        for r, (qr, dq, _) in moving.items():
+        q_rest, travel = {}, 0.0
+        for r, (qr, dq, ddq) in q.items():
             c = self.kin[r].config
-            q_rest[r] = stopping_point(qr, dq, c.a_max_rad_s2, c.j_max_rad_s3, c.q_min_rad, c.q_max_rad)
+            q_rest[r] = stopping_point(qr, dq, c.a_max_rad_s2, c.j_max_rad_s3, c.q_min_rad, c.q_max_rad, ddq)
+            travel = max(travel, float(np.max(np.abs(q_rest[r] - qr))))
+        if travel < BRAKE_CHECK_MIN_RAD:
+            return
         contacts = self.scene.check(q_rest)
         if contacts:
             self._stop_all(f"collision predicted before the arms could stop (braking now from the "
