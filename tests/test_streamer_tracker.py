@@ -121,6 +121,24 @@ def test_stop_decelerates_within_limits_then_holds():
     assert np.all(v_along >= -1e-9)  # decelerates along the path, no reversal
 
 
+def test_braking_path_is_the_stop_that_stop_makes():
+    """The streamer's guard checks braking_at(): it must be where stop() then takes the arm,
+    tick by tick (a curved, not straight-line, stop: joints finish in step, not in line)."""
+    q_a, q_b = np.zeros(6), np.array([1.0, -0.6, 0.3, 0.8, -1.0, 0.2])
+    tr = make(q0=q_a)
+    _, q, dq, ddq = run(tr, T0_NS, 300, {0: min_jerk_plan(q_a, q_b, T0_NS, 1.2)})
+    assert np.abs(dq[-1]).max() > 0.3 and np.abs(ddq[-1]).max() > 0.1  # moving and accelerating
+    T = tr.braking_duration_s()
+    predicted = [tr.braking_at(k * DT_S) for k in range(1, int(T / DT_S) + 1)]
+    tr.stop("test")
+    _, q2, dq2, _ = run(tr, T0_NS + 300 * DT_NS, int(T / DT_S) + 20)
+    np.testing.assert_allclose(np.array(predicted), q2[: len(predicted)], atol=1e-6)
+    assert not tr.is_moving and tr.braking_duration_s() is None
+    np.testing.assert_allclose(q2[-1], predicted[-1], atol=1e-6)
+    travel = q2[-1] - q[-1]
+    assert np.ptp(travel / dq[-1]) > 0.01  # not proportional to the velocity: a straight line would miss it
+
+
 def test_new_chunk_mid_motion_is_continuous():
     q_a = np.zeros(6)
     tr = make(q0=q_a)

@@ -26,10 +26,16 @@ log = logging.getLogger("agrt.streamer")
 STATUS_EVERY_TICKS = 20
 
 
-BRAKE_MARGIN = 1.2  # on the braking travel: seed 106 of the Rizon 4 pour went 7 % past the estimate
+BRAKE_MARGIN = 1.1  # on the braking travel
 # Below this braking travel (rad, every joint) the per-setpoint check (padding 1 cm) covers the
 # stop, and the extra fcl query (~0.14 ms) is skipped: it is most of a loaded 2 ms tick.
 BRAKE_CHECK_MIN_RAD = 0.005
+# The braking path, not only its end, must be free: with the end alone a Rizon 4 gripper
+# braking across the 1 cm pour screen stopped inside it (end beyond the screen). Samples
+# every BRAKE_PATH_STEP_RAD of the largest joint travel, at most BRAKE_PATH_SAMPLES; the end
+# is checked every tick and one interior sample per tick in turn (the path moves ~dq dt a tick).
+BRAKE_PATH_STEP_RAD = 0.02
+BRAKE_PATH_SAMPLES = 8
 
 
 def stopping_point(q_rad, dq_rad_s, a_max_rad_s2, j_max_rad_s3, q_min_rad, q_max_rad,
@@ -189,18 +195,48 @@ class Streamer:
     def _check_stopping_points(self, q: dict) -> None:
         """Stop now if the arms could no longer stop short of a contact: the next setpoint alone
         sees the padding only 2 ms ahead, and a fast arm brakes over several cm (a Rizon 4
-        swinging its shoulder at 1.3 rad/s went 5 cm past that check into the cup)."""
-        q_rest, travel = {}, 0.0
-        for r, (qr, dq, ddq) in q.items():
-            c = self.kin[r].config
-            q_rest[r] = stopping_point(qr, dq, c.a_max_rad_s2, c.j_max_rad_s3, c.q_min_rad, c.q_max_rad, ddq)
-            travel = max(travel, float(np.max(np.abs(q_rest[r] - qr))))
+        swinging its shoulder at 1.3 rad/s went 5 cm past that check into the cup). The path
+        checked is the stop the trackers would make (ruckig, joints not in a straight line:
+        the end of a straight-line estimate missed a 1 cm screen the real stop ended in)."""
+        path = self._braking_paths(q)
+        if path is None:
+            return
+        at, travel = path
         if travel < BRAKE_CHECK_MIN_RAD:
             return
-        contacts = self.scene.check(q_rest)
-        if contacts:
-            self._stop_all(f"collision predicted before the arms could stop (braking now from the "
-                           f"setpoint): {contacts[0].a} vs {contacts[0].b}", True)
+        n = min(BRAKE_PATH_SAMPLES, int(np.ceil(travel / BRAKE_PATH_STEP_RAD)))
+        fractions = (1.0,) if n == 1 else (1.0, (1 + self.ticks % (n - 1)) / n)
+        for f in fractions:
+            contacts = self.scene.check(at(f))
+            if contacts:
+                return self._stop_all(f"collision predicted before the arms could stop (braking now from the "
+                                      f"setpoint, {f:.0%} of the way): {contacts[0].a} vs {contacts[0].b}", True)
+
+    def _braking_paths(self, q: dict):
+        """(f -> {role: q at fraction f of the longest stop}, largest joint travel in rad), or
+        None when every arm is at rest. An arm whose stop ruckig cannot compute falls back to
+        the straight line to its conservative stopping_point."""
+        T, q_end = {}, {}
+        for r, (qr, dq, ddq) in q.items():
+            T[r] = self.trackers[r].braking_duration_s()
+            if T[r] is None and np.any(np.abs(dq) > 1e-9):
+                c = self.kin[r].config
+                q_end[r] = stopping_point(qr, dq, c.a_max_rad_s2, c.j_max_rad_s3, c.q_min_rad, c.q_max_rad, ddq)
+        T_max = max((t for t in T.values() if t is not None), default=0.0)
+        if T_max == 0.0 and not q_end:
+            return None
+
+        def at(f: float) -> dict:
+            out = {}
+            for r, (qr, _, _) in q.items():
+                if T[r] is not None:
+                    out[r] = self.trackers[r].braking_at(f * T_max)
+                else:
+                    out[r] = qr + f * (q_end[r] - qr) if r in q_end else qr
+            return out
+
+        end = at(1.0)
+        return at, max(float(np.max(np.abs(end[r] - q[r][0]))) for r in q)
 
     def _mode(self) -> str:
         modes = {t.mode for t in self.trackers.values()}

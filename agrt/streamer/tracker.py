@@ -44,6 +44,7 @@ LOOKAHEAD_WAYPOINTS = 3  # how many later waypoints may absorb an infeasible jum
 _VELOCITY_SCALES = (1.0, 0.5, 0.25, 0.0)  # target-velocity fallbacks for blocked intervals
 _TIME_TOL_S = 1e-6
 _POS_TOL_RAD = 1e-9
+_SETTLED_POS_RAD, _SETTLED_VEL = 1e-7, 1e-6  # rad; rad/s and rad/s^2
 
 
 def _vector(name: str, value: object, dof: int, positive: bool) -> np.ndarray:
@@ -106,6 +107,17 @@ class RuckigTracker:
         self._inp.max_acceleration = self.a_max.tolist()
         self._inp.max_jerk = self.j_max.tolist()
         self._inp.synchronization = Synchronization.Time
+        # The stop stop() would make, computed offline for the streamer's braking-path guard.
+        self._inp_stop = InputParameter(self.dof)
+        self._inp_stop.max_velocity = self.v_max.tolist()
+        self._inp_stop.max_acceleration = self.a_max.tolist()
+        self._inp_stop.max_jerk = self.j_max.tolist()
+        self._inp_stop.synchronization = Synchronization.Time
+        self._inp_stop.control_interface = ControlInterface.Velocity
+        self._inp_stop.target_velocity = [0.0] * self.dof
+        self._inp_stop.target_acceleration = [0.0] * self.dof
+        self._traj_stop = Trajectory(self.dof)
+        self._stop_ok = False
         self._zeros = [0.0] * self.dof
         self.clamp_count = 0  # plan entries clamped into [q_min, q_max]
         self.error_count = 0  # ruckig failures (each one leads to a stop)
@@ -184,6 +196,29 @@ class RuckigTracker:
             self.mode = "holding"
             return
         self._begin_stop(reason)
+
+    def braking_duration_s(self) -> float | None:
+        """Duration (s) of the stop that stop() would make now from the commanded state (the
+        same ruckig velocity-interface calculation, kept for braking_at); None at rest or if
+        ruckig cannot compute it (the caller must then fall back to a conservative estimate)."""
+        self._stop_ok = False
+        if not self.is_moving:
+            return None
+        inp = self._inp_stop
+        inp.current_position, inp.current_velocity, inp.current_acceleration = self._q, self._dq, self._ddq
+        try:
+            r = self._otg_offline.calculate(inp, self._traj_stop)
+        except RuckigError:
+            return None
+        self._stop_ok = r == Result.Working
+        return self._traj_stop.duration if self._stop_ok else None
+
+    def braking_at(self, t_s: float) -> np.ndarray:
+        """Position (n,) rad ``t_s`` into the stop of the last braking_duration_s(); at rest
+        after its end (or now, if there was none)."""
+        if not self._stop_ok:
+            return np.array(self._q)
+        return np.array(self._traj_stop.at_time(min(float(t_s), self._traj_stop.duration))[0])
 
     @property
     def is_moving(self) -> bool:
@@ -269,6 +304,7 @@ class RuckigTracker:
         inp.target_velocity = (self._plan_v[k] * scale).tolist()
         inp.target_acceleration = (self._plan_a[k] * scale).tolist()
         inp.minimum_duration = min_dur_s if min_dur_s > 0.0 else None
+        inp.per_dof_synchronization = self._settled_sync(inp)
         try:
             r = self._otg_offline.calculate(inp, traj)
         except RuckigError:
@@ -283,6 +319,19 @@ class RuckigTracker:
                 return None, min_dur_s
             self.limit_overshoots += 1
         return traj.duration, min_dur_s
+
+    def _settled_sync(self, inp: InputParameter) -> list | None:
+        """Per-joint synchronization: a joint at rest on its (resting) target is not
+        time-synchronized. Stretched to the other joints' duration, ruckig gives such a joint a
+        profile that leaves and returns (0.5 mrad seen, past a joint limit the target was
+        clamped to), depending on rounding in the last bits of its state."""
+        settled = [abs(q - tq) <= _SETTLED_POS_RAD and abs(v) <= _SETTLED_VEL and abs(a) <= _SETTLED_VEL
+                   and tv == 0.0 and ta == 0.0
+                   for q, v, a, tq, tv, ta in zip(self._q, self._dq, self._ddq, inp.target_position,
+                                                  inp.target_velocity, inp.target_acceleration)]
+        if not any(settled):
+            return None
+        return [Synchronization.No if x else Synchronization.Time for x in settled]
 
     def _overshoots(self, traj: Trajectory) -> bool:
         for j, ext in enumerate(traj.position_extrema):
@@ -334,6 +383,7 @@ class RuckigTracker:
         self._sync_input()
         inp = self._inp
         inp.control_interface = ControlInterface.Velocity
+        inp.per_dof_synchronization = None
         inp.target_velocity = self._zeros
         inp.target_acceleration = self._zeros
         inp.minimum_duration = None
