@@ -166,6 +166,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="SCHED_FIFO priority of the servo thread, 0: off (default: the robot file's "
                          f"driver.params.realtime_priority, else {DEFAULT_RT_PRIORITY}; falls back to normal "
                          "scheduling where not permitted)")
+    ap.add_argument("--spin-s", type=float, default=0.0,
+                    help="busy-wait before each tick, s (default 0: the simulator steps on scheduled time)")
     return ap
 
 
@@ -173,8 +175,11 @@ def build(args: argparse.Namespace) -> SimArmDriver:
     robot, bus = robot_and_bus(args)
     rt = args.rt_priority if args.rt_priority is not None else robot.driver.params.get(
         "realtime_priority", DEFAULT_RT_PRIORITY)
+    # No busy-spin before a tick by default: the simulated arm steps on the scheduled tick time,
+    # so sleep jitter does not change what it does, and three spinning 500 Hz loops (two arms
+    # and the streamer) took half a core of a 2-core machine from the camera and runtime.
     params = {"setpoint_timeout_s": args.setpoint_timeout_s, "state_rate_hz": args.state_rate_hz,
-              "realtime_priority": rt}
+              "realtime_priority": rt, "spin_s": args.spin_s}
     return SimArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None},
                         log_path=args.log)
 

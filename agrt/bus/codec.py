@@ -7,6 +7,7 @@ only little-endian dtypes from ``ALLOWED_DTYPES`` are accepted. See docs/protoco
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -39,7 +40,7 @@ def decode_array(obj: Any, field: str) -> np.ndarray:
     if not isinstance(data, (bytes, bytearray)):
         raise DecodeError(f"field '{field}': data must be binary")
     dt = np.dtype(dtype)
-    n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    n = math.prod(shape)  # python ints: no overflow; np.prod costs ~20 us a call
     if n * dt.itemsize != len(data) or len(data) > MAX_ARRAY_BYTES:
         raise DecodeError(
             f"field '{field}': {len(data)} bytes do not match shape {shape} of {dtype} "

@@ -114,7 +114,9 @@ class Arr:
                     raise DecodeError(
                         f"field '{name}': dim {i} is {got} but '{want}' is {dims[want]} elsewhere"
                     )
-        if self.kind == "f":
+        # A NaN or inf anywhere makes the sum non-finite; only then (or on overflow of a
+        # finite sum) is the elementwise check run: a 500 Hz state is decoded by 3 processes.
+        if self.kind == "f" and not (a.size and math.isfinite(a.sum()) and not self.allow_nan):
             bad = ~np.isfinite(a) if not self.allow_nan else np.isinf(a)
             if np.any(bad):
                 idx = tuple(int(x) for x in np.argwhere(bad)[0])

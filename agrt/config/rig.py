@@ -154,7 +154,9 @@ class StreamerConfig(StrictModel):
     # A setpoint is never applied later than this after it was generated. 50 ms: a loaded 2-core
     # machine delays zenoh deliveries by 20+ ms at times (they then expired and the arm stopped).
     setpoint_deadline_s: float = Field(default=0.05, gt=0, le=0.5)
-    spin_s: float = Field(default=0.0004, ge=0, le=0.005)
+    # Busy-wait before each tick: time.sleep overshoots ~80 us (p99 110 us) on an idle 2-vCPU
+    # VM; a longer spin buys nothing and, at SCHED_FIFO, takes the core from everything else.
+    spin_s: float = Field(default=0.00015, ge=0, le=0.005)
     realtime_priority: int = Field(default=50, ge=0, le=99)  # 0 = do not ask for SCHED_FIFO
     runtime_timeout_s: float = Field(default=0.3, gt=0, le=5)
 

@@ -63,12 +63,20 @@ class ProcessGroup:
                 p.wait()
 
 
+# Simulated arms publish their state at 100 Hz (they still servo and log at 500 Hz): every
+# state is decoded by the streamer, the camera and the runtime (~0.1 ms each here), and at
+# 500 Hz that alone took a third of a core of a 2-core machine. 10 ms is far inside the
+# 300 ms staleness limit, and the camera interpolates the neck pose between states.
+SIM_STATE_RATE_HZ = 100.0
+
+
 def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str) -> None:
     """Simulated arms and camera; the camera renders only what the runtime reads (a stereo
     pair costs two renders, ~50 ms a frame here)."""
     rig = str(rig_path)
     for arm in ("manip", "neck"):
         group.start(f"sim_{arm}", ["drivers.sim_arm", "--rig", rig, "--arm", arm,
+                                   "--state-rate-hz", str(SIM_STATE_RATE_HZ),
                                    "--log", str(group.run_dir / f"{arm}.jsonl")])
     mode = "rgbd" if camera_kind == "sim_rgbd" else "stereo"
     group.start("sim_camera", ["drivers.sim_camera", "--rig", rig, "--mode", mode,

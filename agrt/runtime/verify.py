@@ -51,17 +51,26 @@ def reached_waypoints(report: dict, extra_stops_ns=()) -> list[tuple[dict, np.nd
     return out
 
 
+# A new chunk differs from the plan the arm is on (a new observation, ~0.3-0.5 s later, moves
+# the predicted trajectory by up to ~2 cm); the tracker blends onto it within the joint limits.
+# Its waypoints due this soon after it arrived are reported apart (planner step margin 0.2 s
+# plus one 0.1 s policy step), not counted as placement errors.
+REPLAN_BLEND_S = 0.3
+
+
 def placement_errors(run_dir: Path, kin: dict, T_obj_ee: np.ndarray) -> dict[str, np.ndarray]:
     """Position (m) and rotation (rad) errors of the carried object (manip) and of the neck
     flange at reached waypoints. Returns arrays ``obj_pos``, ``obj_rot``, ``neck_pos``, ``neck_rot`` and
-    ``catch_up_pos`` (first waypoints of chunks that found the arm at rest)."""
+    ``catch_up_pos`` (first waypoints of chunks that found the arm at rest) and ``blend_pos``
+    (waypoints of a chunk that found the arm moving, due within REPLAN_BLEND_S of its arrival:
+    the tracker joins a changed plan within the limits, lagging it meanwhile)."""
     from drivers.sim_log import load_sim_log
 
     report = load_report(run_dir / "report.json")
     logs = {r: load_sim_log(run_dir / f"{r}.jsonl") for r in (MANIP, NECK)}
     T_ee_obj = inv_T(T_obj_ee)
     errs: dict[str, list[float]] = {"obj_pos": [], "obj_rot": [], "neck_pos": [], "neck_rot": [],
-                                    "catch_up_pos": []}
+                                    "catch_up_pos": [], "blend_pos": []}
     stops = driver_stops(logs[MANIP]) + driver_stops(logs[NECK])
     for c, mask in reached_waypoints(report, stops):
         t = np.asarray(c["t_ns"], dtype=np.int64)[mask]
@@ -79,6 +88,17 @@ def placement_errors(run_dir: Path, kin: dict, T_obj_ee: np.ndarray) -> dict[str
             t = t[1:]
             if len(t) == 0:
                 continue
+        else:
+            blend = t < c["sent_ns"] + int(REPLAN_BLEND_S * 1e9)
+            if np.any(blend):
+                Ts_b = pose9_to_T(np.asarray(c["obj_pose9"])[mask][blend])
+                for q, T in zip(_interp_q(logs[MANIP], t[blend]), Ts_b):
+                    errs["blend_pos"].append(pose_error(kin[MANIP].fk_ee(q) @ T_ee_obj, T)[0])
+                mask = mask.copy()
+                mask[np.flatnonzero(mask)[blend]] = False
+                t = t[~blend]
+                if len(t) == 0:
+                    continue
         qm = _interp_q(logs[MANIP], t)
         qn = _interp_q(logs[NECK], t)
         Ts_obj = pose9_to_T(np.asarray(c["obj_pose9"])[mask])
@@ -123,7 +143,8 @@ def summarize(run_dir: Path, rig, kin) -> str:
     return (f"object at {len(e['obj_pos'])} reached waypoints: max {worst('obj_pos', 1e3)} mm / "
             f"{worst('obj_rot', 180 / np.pi)} deg; neck at {len(e['neck_pos'])}: max {worst('neck_pos', 1e3)} mm / "
             f"{worst('neck_rot', 180 / np.pi)} deg; first waypoints after rest ({len(e['catch_up_pos'])}): "
-            f"max {worst('catch_up_pos', 1e3)} mm late")
+            f"max {worst('catch_up_pos', 1e3)} mm late; blending onto a changed plan ({len(e['blend_pos'])}): "
+            f"max {worst('blend_pos', 1e3)} mm")
 
 
 def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: float = 0.05) -> list[str]:
