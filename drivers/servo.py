@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import ruckig
 
+from agrt.signals import set_on_signals
 from agrt.errors import DriverError
 
 if TYPE_CHECKING:
@@ -37,7 +38,7 @@ class DriverParams:
     extrapolate_max_s: float = 0.03  # a setpoint is sampled at most this long after its t_ns
     state_rate_hz: float = 0.0  # 0: publish state at the native rate
     realtime_priority: int = 0  # SCHED_FIFO priority of the loop thread; 0: do not ask
-    spin_s: float = 0.0003  # busy-wait before each tick
+    spin_s: float = 0.00015  # busy-wait before each tick (time.sleep overshoots ~80 us, p99 110 us)
     limit_tol_rad: float = 0.01  # a setpoint beyond a position limit by more: fault
     jump_tol_rad: float = 0.02  # a setpoint this far beyond one tick's reach: rejected
     vel_tol: float = 0.02  # relative slack of the per-tick position-step (velocity) clamp
@@ -82,7 +83,7 @@ class RateLoop:
     deadline, then busy-wait (facts/apis.md §5). A tick more than one period late skips the
     missed ticks (counted in ``overruns``); tick indices stay on the original grid."""
 
-    def __init__(self, rate_hz: float, spin_s: float = 3e-4, rt_priority: int = 0, n_stats: int = 8192):
+    def __init__(self, rate_hz: float, spin_s: float = 1.5e-4, rt_priority: int = 0, n_stats: int = 8192):
         self.period_ns = int(round(1e9 / rate_hz))
         self.spin_ns = int(spin_s * 1e9)
         self.rt_priority = rt_priority
@@ -256,7 +257,7 @@ def serve(driver: DriverBase, *, exit_when_parent_dies: bool = False, poll_s: fl
     """Run ``driver`` until SIGTERM/SIGINT, a ``shutdown`` request or the parent's death;
     always closes it (decelerating first if it moves). ``on_started(driver)`` runs once up."""
     stop = threading.Event()
-    handlers = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    handlers = set_on_signals(stop)
     parent = os.getppid()
     try:
         driver.start()
@@ -269,6 +270,7 @@ def serve(driver: DriverBase, *, exit_when_parent_dies: bool = False, poll_s: fl
             stop.wait(poll_s)
     finally:
         driver.close()
+        stop.set()  # ends the signal relay thread
         for s, h in handlers.items():
             signal.signal(s, h)
     if driver.crashed:

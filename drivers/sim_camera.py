@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
 import threading
 import time
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agrt.signals import set_on_signals
 from agrt.bus.messages import ArmState, RgbdFrame, StereoFrameMsg
 from agrt.bus.session import Bus
 from agrt.clock import now_ns
@@ -265,8 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim_camera: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
+    set_on_signals(stop)
     try:
         camera.run(stop, args.exit_when_parent_dies)
     except AgrtError as e:

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 
+from agrt.signals import set_on_signals
 from agrt.bus.session import Bus
 from agrt.config import load_rig
 from agrt.errors import AgrtError, PerceptionError
@@ -73,8 +73,7 @@ def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s stereo_camera %(levelname)s %(message)s")
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    set_on_signals(stop)
     try:
         rig = load_rig(a.rig)
         src = open_source(a, rig)

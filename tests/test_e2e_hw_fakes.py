@@ -116,7 +116,13 @@ def test_deploy_on_hardware_driver_fakes(tmp_path):
     # 30 s for the drivers' and streamer's first states (default 10 s; missed once under that load);
     # frames up to 1.5 s old (default 0.5 s): the renderer beside the fakes fell behind its 5 Hz
     # (the camera pose comes from the neck state at exposure, so an older frame is still placed right)
-    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), f"hwfake{os.getpid()}", **{"drivers.connect_timeout_s": 30.0, "camera.max_frame_age_s": 1.5})
+    # The simulator's RGB-D frames instead of the stereo pair: this test is about the hardware
+    # drivers; stereo matching plus a second render per frame beside five 250-500 Hz processes
+    # starved the camera on a slow 2-core VM (no frame for 1.5 s). Stereo perception runs end to
+    # end in test_e2e_dry_run.
+    rig_path = rig_copy(tmp_path, "ur5", free_base_port(), f"hwfake{os.getpid()}",
+                        **{"drivers.connect_timeout_s": 30.0, "camera.max_frame_age_s": 1.5,
+                           "camera.kind": "sim_rgbd"})
     pol = policy_file(tmp_path)
     run = tmp_path / "run"
     run.mkdir()
@@ -127,10 +133,11 @@ def test_deploy_on_hardware_driver_fakes(tmp_path):
     try:
         bus_args = _start_damiao(kids, [float(x) for x in yam.q_home_rad] + [0.0])
         kids.start("ur_driver", ["drivers.ur_rtde_arm", "--rig", str(rig_path), "--arm", "manip", "--host", fake.host,
-                                 "--stale-data-s", str(UR_FAKE_STALE_S), "--exit-when-parent-dies"])
+                                 "--stale-data-s", str(UR_FAKE_STALE_S),
+                                 "--exit-when-parent-dies"])
         kids.start("yam_driver", ["drivers.yam_arm", "--rig", str(rig_path), "--arm", "neck", *bus_args,
                                   "--log", str(tmp_path / "neck.jsonl"), "--exit-when-parent-dies"])
-        kids.start("camera", ["drivers.sim_camera", "--rig", str(rig_path), "--mode", "stereo"])
+        kids.start("camera", ["drivers.sim_camera", "--rig", str(rig_path), "--mode", "rgbd"])
         time.sleep(2.0)  # let the drivers finish importing before deploy's own start-up load
         kids.check_alive()
         deploy_log = open(tmp_path / "deploy.log", "w")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 
+from agrt.signals import set_on_signals
 from agrt.bus.session import Bus
 from agrt.config import load_rig
 from agrt.errors import AgrtError
@@ -32,8 +32,7 @@ def main(argv=None) -> int:
         return 2
     with Bus(rig.bus, "streamer") as bus:
         s = Streamer(rig, bus, kin, scene, linger_s=a.linger_s)
-        signal.signal(signal.SIGTERM, lambda *_: s.shutdown.set())
-        signal.signal(signal.SIGINT, lambda *_: s.shutdown.set())
+        set_on_signals(s.shutdown)
         try:
             s.wait_for_states(a.state_timeout_s)
             s.run()

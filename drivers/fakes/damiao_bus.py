@@ -22,7 +22,6 @@ Which python-can interface:
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import time
@@ -30,6 +29,7 @@ from typing import Iterable
 
 import can
 
+from agrt.signals import set_on_signals
 from agrt.errors import DriverError
 from drivers import damiao as dm
 from drivers.damiao_chain import open_bus
@@ -146,8 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     q0 = [float(x) for x in args.q0_rad.split(",")] if args.q0_rad else None
     stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
+    set_on_signals(stop)
     with DamiaoBus(args.channel, yam_motors(q0), interface=args.interface, port=args.port) as sim:
         for cid in args.missing:
             sim.set_silent(cid)

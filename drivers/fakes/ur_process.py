@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -29,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agrt.signals import set_on_signals
 from agrt.errors import DriverError
 from drivers.fakes.ur_controller import PORTS, FakeURController, free_loopback_host
 from drivers.fakes.ur_robotiq import FakeRobotiq
@@ -113,8 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ur_controller: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
+    set_on_signals(stop)
     print(f"ready {args.host}", flush=True)
     try:
         stop.wait()
