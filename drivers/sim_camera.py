@@ -56,6 +56,7 @@ log = logging.getLogger("drivers.sim_camera")
 SETTLE_S = 0.01  # wait after the exposure so the neck state after it has arrived
 STEREO_BASELINE_M = ZED_MINI_BASELINE_M  # 0.063 m
 MODES = ("rgbd", "stereo", "both")
+DEFAULT_NICE = -10  # ~9x the CPU share of a nice-0 process under contention (CFS weights)
 
 
 GRASP_EVERY_NS = 10_000_000  # grasp rule evaluated on manipulator states this far apart
@@ -236,6 +237,18 @@ class SimCamera:
             writer.flush()
 
 
+def _renice(nice: int) -> None:
+    """A real camera delivers frames on its own hardware; the renderer that stands in for it
+    needs ~60 ms of CPU a stereo frame and, at normal priority on a 2-core machine beside the
+    runtime's perception and four 100-500 Hz loops, fell to 300-700 ms a frame (the runtime
+    then stops: no frame for 0.5 s). Root (or CAP_SYS_NICE) may raise its share."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as e:
+        log.warning("sim_camera: niceness %d not permitted (%s); running at %d", nice, e,
+                    os.getpriority(os.PRIO_PROCESS, 0))
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m drivers.sim_camera", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
@@ -243,6 +256,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--log", type=Path, help="JSONL log with ground-truth poses per frame")
     ap.add_argument("--mode", choices=MODES, default="both",
                     help="publish RGB-D frames, rectified stereo pairs, or both (default)")
+    ap.add_argument("--nice", type=int, default=DEFAULT_NICE,
+                    help=f"scheduling niceness (default {DEFAULT_NICE}; kept as is where not permitted)")
     ap.add_argument("--exit-when-parent-dies", action="store_true")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
     ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
@@ -264,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     except AgrtError as e:
         print(f"sim_camera: {e}", file=sys.stderr)
         return 2
+    _renice(args.nice)
     stop = threading.Event()
     set_on_signals(stop)
     try:

@@ -13,6 +13,7 @@ import argparse
 import logging
 import sys
 import threading
+from dataclasses import replace
 
 from agrt.signals import set_on_signals
 from agrt.bus.session import Bus
@@ -38,16 +39,21 @@ def open_source(a, rig):
 def serve(source, bus: Bus, stop: threading.Event, timeout_s: float = 2.0, loop_again=None) -> int:
     """Publish frames until ``stop``; returns the number sent. Errors end the process loudly:
     the runtime then sees a silent camera and stops motion."""
-    n = 0
+    n, last_seq, seq_offset, first_seq = 0, -1, 0, None
     while not stop.is_set():
         try:
             fr = source.read(timeout_s)
         except PerceptionError as e:
             if loop_again is not None and "ended" in str(e).lower():
                 source = loop_again()
+                seq_offset = last_seq + 1 - (first_seq or 0)  # a looped recording goes on counting
                 continue
             raise
+        first_seq = fr.seq if first_seq is None else first_seq
+        if seq_offset:
+            fr = replace(fr, seq=fr.seq + seq_offset)
         publish_stereo(bus, fr)
+        last_seq = fr.seq
         n += 1
     return n
 

@@ -43,9 +43,10 @@ def test_recording_is_published_as_stereo_frames(tmp_path):
         finally:
             p.terminate()
             p.wait(10)
-    assert [g.seq for g in got] == sorted(g.seq for g in got)
+    # Read at any point of the loop: seq keeps increasing across the restart.
+    assert [g.seq for g in got] == sorted(g.seq for g in got) and len({g.seq for g in got}) == 3
     g = got[-1]
-    ref = next(f for f in frames if f.seq == g.seq)
+    ref = next(f for f in frames if f.seq == (g.seq - 1) % len(frames) + 1)
     np.testing.assert_array_equal(g.left, ref.left)
     np.testing.assert_array_equal(g.right, ref.right)
     assert g.baseline_m == 0.063
