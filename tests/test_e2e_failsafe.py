@@ -15,6 +15,7 @@ import pytest
 
 from agrt.config import load_rig, load_robot
 from agrt.config.load import REPO_ROOT
+from agrt.runtime.launcher import SIM_STATE_RATE_HZ
 from agrt.runtime.verify import command_limit_violations
 from drivers.sim_log import load_sim_log
 from e2e_util import agrt, policy_file, rig_copy
@@ -130,6 +131,7 @@ def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
         try:
             for arm in ("manip", "neck"):
                 sims.append(_spawn(["drivers.sim_arm", "--rig", str(rig_path), "--arm", arm,
+                                    "--state-rate-hz", str(SIM_STATE_RATE_HZ),  # as agrt deploy --dry-run
                                     "--log", str(run / f"{arm}.jsonl")], fs))
             mode = "rgbd" if rig.camera.kind == "sim_rgbd" else "stereo"
             sims.append(_spawn(["drivers.sim_camera", "--rig", str(rig_path), "--mode", mode], fs))

@@ -27,6 +27,12 @@ log = logging.getLogger("agrt.runtime")
 PREFLIGHT_START_GAP_S = 10.0
 ANCHOR_EPS_NS = 5_000_000  # re-anchored step 0 lands this far past the step margin
 HEAD_SPEED_WINDOW_NS = 10_000_000  # camera speed over the 10 ms before exposure
+# Pre-grasp: the lift waits for the measured gripper to have closed (width this far below
+# open, settled to GRIPPER_SETTLED_M over the window); the hold before it is usually enough.
+GRIPPER_CLOSED_BY_M = 0.005
+GRIPPER_SETTLED_M = 0.0005
+GRIPPER_SETTLE_WINDOW_S = 0.1
+GRIPPER_CLOSE_TIMEOUT_S = 3.0
 
 
 class Runtime:
@@ -307,9 +313,40 @@ class Runtime:
         if segments.home is not None:  # only when something moved the arms since _go_home
             await self._execute(segments.home, "home")
         self._enter(State.PRE_GRASP)
-        await self._execute(segments.rebase(self._start()), "pre_grasp")
+        await self._execute(segments.close_part(), "pre_grasp")
+        lift = segments.lift_part()
+        if lift is not None:
+            # Lift only once the measured gripper has closed: a gripper that reports late (a
+            # loaded driver, a slow Robotiq) would otherwise leave the object on the table.
+            await self._await_gripper_closed()
+            await self._execute(lift, "pre_grasp")
         self.planner.attach_grasped(self.rig.task)
         self._grasped = True
+
+    async def _await_gripper_closed(self, timeout_s: float = GRIPPER_CLOSE_TIMEOUT_S) -> None:
+        """Until the manipulator's measured gripper width is below open by GRIPPER_CLOSED_BY_M
+        and has settled (moved < GRIPPER_SETTLED_M over GRIPPER_SETTLE_WINDOW_S); SafetyStop
+        after ``timeout_s`` (the arm holds at the grasp pose)."""
+        gripper = self.planner.kin[MANIP].config.gripper
+        if gripper.kind == "none":
+            return
+        deadline = time.monotonic() + timeout_s
+        last = None  # (monotonic s, width m) of the last sample that moved
+        while True:
+            self._check_peers()
+            w = self.peers.states[MANIP].gripper_m
+            now = time.monotonic()
+            if w is not None and w <= gripper.open_width_m - GRIPPER_CLOSED_BY_M:
+                if last is not None and abs(w - last[1]) < GRIPPER_SETTLED_M:
+                    if now - last[0] >= GRIPPER_SETTLE_WINDOW_S:
+                        return
+                else:
+                    last = (now, w)
+            if now > deadline:
+                raise SafetyStop(f"pre-grasp: the gripper did not close within {timeout_s:.1f} s (measured "
+                                 f"width {w if w is None else round(w, 4)} m, open {gripper.open_width_m} m); "
+                                 "not lifting")
+            await asyncio.sleep(0.02)
 
     async def _motion(self, t_start: float) -> None:
         self._enter(State.MOTION)

@@ -24,11 +24,34 @@ class PregraspPlan:
     home: PlanResult | None  # joint move to home (absolute times), or None when already there
     grasp: PlanResult  # approach..lift, relative times (t = 0 at its start state)
     end_state: tuple[int, np.ndarray]  # (t_ns relative, q_manip) after the lift
+    n_close: int = 0  # waypoints up to the end of the hold with the gripper closing; the lift follows
 
-    def rebase(self, start: dict[str, tuple[int, np.ndarray]]) -> PlanResult:
-        """The grasp plan shifted to begin START_MARGIN_S from now (it starts where home ends)."""
-        offset = now_ns() + int(START_MARGIN_S * 1e9) - int(self.grasp.t_ns[0])
-        return replace(self.grasp, t_ns=self.grasp.t_ns + offset)
+    def close_part(self) -> PlanResult:
+        """Approach, descend, close and hold, shifted to begin START_MARGIN_S from now."""
+        return _shifted(_slice(self.grasp, 0, self.n_close or len(self.grasp.t_ns)))
+
+    def lift_part(self) -> PlanResult | None:
+        """The lift (from the hold pose, at rest), shifted to begin START_MARGIN_S from now."""
+        if not self.n_close or self.n_close >= len(self.grasp.t_ns):
+            return None
+        return _shifted(_slice(self.grasp, self.n_close, len(self.grasp.t_ns)))
+
+
+def _shifted(res: PlanResult) -> PlanResult:
+    offset = now_ns() + int(START_MARGIN_S * 1e9) - int(res.t_ns[0])
+    return replace(res, t_ns=res.t_ns + offset)
+
+
+def _slice(res: PlanResult, a: int, b: int) -> PlanResult:
+    """Waypoints [a, b) of ``res`` (every per-waypoint array cut alike)."""
+    K = len(res.t_ns)
+
+    def cut(x):
+        return x[a:b] if isinstance(x, np.ndarray) and x.shape[:1] == (K,) else x
+
+    return replace(res, t_ns=res.t_ns[a:b], q_rad={r: cut(q) for r, q in res.q_rad.items()},
+                   gripper_m={r: cut(g) for r, g in res.gripper_m.items()},
+                   targets={k: cut(v) for k, v in res.targets.items()})
 
 
 def _times(t0_ns: int, duration_s: float) -> np.ndarray:
@@ -94,4 +117,5 @@ def pregrasp_targets(rig, planner: MotionPlanner, start: dict[str, tuple[int, np
     res = planner.plan_manip_path(t_ns, Ts, {MANIP: (0, q_home[MANIP]), NECK: (0, q_home[NECK])}, grip)
     if not res.ok:
         raise PlanningError(f"pre-grasp (approach/descend/lift) rejected: {res.reason}")
-    return PregraspPlan(home, res, (int(t_ns[-1]), res.q_rad[MANIP][-1].copy()))
+    n_close = len(parts[0]) + len(parts[1]) + len(parts[2])
+    return PregraspPlan(home, res, (int(t_ns[-1]), res.q_rad[MANIP][-1].copy()), n_close)
