@@ -116,13 +116,15 @@ def test_deploy_on_hardware_driver_fakes(tmp_path):
     # 30 s for the drivers' and streamer's first states (default 10 s; missed once under that load);
     # frames up to 1.5 s old (default 0.5 s): the renderer beside the fakes fell behind its 5 Hz
     # (the camera pose comes from the neck state at exposure, so an older frame is still placed right)
+    # States up to 1 s old (default 0.3 s): the YAM driver beside the fake motor bus, the fake UR
+    # and the renderer once published nothing for 301 ms on a slow 2-core VM.
     # The simulator's RGB-D frames instead of the stereo pair: this test is about the hardware
     # drivers; stereo matching plus a second render per frame beside five 250-500 Hz processes
     # starved the camera on a slow 2-core VM (no frame for 1.5 s). Stereo perception runs end to
     # end in test_e2e_dry_run.
     rig_path = rig_copy(tmp_path, "ur5", free_base_port(), f"hwfake{os.getpid()}",
                         **{"drivers.connect_timeout_s": 30.0, "camera.max_frame_age_s": 1.5,
-                           "camera.kind": "sim_rgbd"})
+                           "camera.kind": "sim_rgbd", "drivers.state_timeout_s": 1.0})
     pol = policy_file(tmp_path)
     run = tmp_path / "run"
     run.mkdir()
