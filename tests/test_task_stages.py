@@ -107,6 +107,7 @@ def test_one_book_episode_through_agrt_eval(tmp_path, bus_cfg):
     ep = report["episodes_detail"][0]
     assert summary["episodes"] == 1 and len(ep["stages"]) == 3
     assert ep["arm_collisions"] == [] and ep["failure"]  # classified, never a collision in the log
+    assert "margin_intrusions" in ep and "margin_intrusion_episodes" in summary
     assert not any(v.startswith("position") for vs in ep["limit_violations"].values() for v in vs)
     assert (tmp_path / "ep_000" / "picture.png").stat().st_size > 10_000
     assert any("Stage 1" in x for x in lines) and any("1/1 seed 101" in x for x in lines)

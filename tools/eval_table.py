@@ -61,7 +61,7 @@ def table_one(reports: list[dict]) -> str:
 
 
 def detail(reports: list[dict]) -> str:
-    out = ["| task | robot | variant | S1 | S2 | S3 | failures | arm coll. | pos. limit | vel/acc > limit (largest named) | time |",
+    out = ["| task | robot | variant | S1 | S2 | S3 | failures | arm contact (inside padding) | pos. limit | vel/acc > limit (largest named) | time |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(reports, key=lambda r: (r["task"], r["robot"], r["variant"])):
         n, s = r["episodes"], r["stage_successes"]
@@ -69,8 +69,16 @@ def detail(reports: list[dict]) -> str:
         pos, dyn, worst = excursions(r)
         extra = " (interrupted)" if r.get("interrupted") else ""
         out.append(f"| {r['task']} | {r['robot']} | {r['variant']}{extra} | {s[0]}/{n} | {s[1]}/{n} | {s[2]}/{n} | "
-                   f"{fails} | {r['arm_collision_episodes']} | {pos} | {dyn} ({worst:.0f} %) | {r['wall_s']:.0f} s |")
+                   f"{fails} | {_collisions(r)} | {pos} | {dyn} ({worst:.0f} %) | {r['wall_s']:.0f} s |")
     return "\n".join(out)
+
+
+def _collisions(r: dict) -> str:
+    """Episodes with contact (inside the padding); reports from before the split counted the
+    padded check as a collision."""
+    if "margin_intrusion_episodes" in r:
+        return f"{r['arm_collision_episodes']} ({r['margin_intrusion_episodes']})"
+    return f"{r['arm_collision_episodes']} (padded check)"
 
 
 def main(argv: list[str] | None = None) -> int:

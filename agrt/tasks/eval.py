@@ -88,13 +88,18 @@ def run_episode(task, robot: str, policy_path: Path, seed: int, ep_dir: Path, ba
             raise AgrtError(f"{ep_dir / 'manip.jsonl'}: no command was logged")
         hits = contacts(track, scene, rig.task.object_size_m)
         stages = evaluate_stages(task, scene, track, hits)
-        arm_hits = collisions_in_log(ep_dir, build_scene(rig, kin))
+        # Contact (no padding) is a collision. Coming inside the planner's padding is reported
+        # apart: the streamer's braking guard stops an arm whose stop would end there, so a
+        # guarded stop may end inside the margin without touching anything.
+        arm_hits = collisions_in_log(ep_dir, build_scene(rig, kin, padding_m=0.0))
+        margin_hits = collisions_in_log(ep_dir, build_scene(rig, kin))
         result.update(stages=stages, failure=classify(report, stages), object_contacts=hits[:5],
-                      arm_collisions=arm_hits[:5], limit_violations=limit_violations(ep_dir, kin))
+                      arm_collisions=arm_hits[:5], margin_intrusions=margin_hits[:5],
+                      limit_violations=limit_violations(ep_dir, kin))
     except (AgrtError, OSError, ValueError, KeyError) as e:  # a run without usable logs is a failed episode
         stages = [{"name": st.name, "reached": False, "t_s": None, "why_not": "no simulator log"} for st in task.stages]
         result.update(stages=stages, failure=f"no ground truth ({type(e).__name__}: {e})"[:160], object_contacts=[],
-                      arm_collisions=[])
+                      arm_collisions=[], margin_intrusions=[])
     title = f"{task.name} {robot} seed {seed}: {result['failure']}"
     if track is not None and len(track.t_ns):
         result["picture"] = str(episode_picture(ep_dir / "picture.png", rig, kin, track, scene, stages, title))
@@ -141,9 +146,9 @@ def run_eval(task_name: str, robot: str, episodes: int, seed: int, active_vision
                 f"{len(results)} episode(s) reported")
             break
     say(table(task.name, {variant: results}))
-    say(f"[agrt eval] failures: {summary['failures']}; arm collisions in {summary['arm_collision_episodes']} "
-        f"episodes, limit violations in {summary['limit_violation_episodes']}; {summary['wall_s']:.0f} s total; "
-        f"report {out / 'eval.json'}")
+    say(f"[agrt eval] failures: {summary['failures']}; arm collisions (contact) in {summary['arm_collision_episodes']} "
+        f"episodes, inside the planner padding in {summary['margin_intrusion_episodes']}, limit violations in "
+        f"{summary['limit_violation_episodes']}; {summary['wall_s']:.0f} s total; report {out / 'eval.json'}")
     return summary
 
 
@@ -154,6 +159,7 @@ def _summary(task_name: str, robot: str, variant: str, seed: int, results: list[
             "stage_successes": [sum(r["stages"][k]["reached"] for r in results) for k in range(3)],
             "failures": _count(r["failure"] for r in results),
             "arm_collision_episodes": sum(bool(r["arm_collisions"]) for r in results),
+            "margin_intrusion_episodes": sum(bool(r.get("margin_intrusions")) for r in results),
             "limit_violation_episodes": sum(any(r.get("limit_violations", {}).values()) for r in results),
             "episodes_detail": results}
 
