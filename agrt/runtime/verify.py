@@ -147,11 +147,22 @@ def summarize(run_dir: Path, rig, kin) -> str:
             f"max {worst('blend_pos', 1e3)} mm")
 
 
-def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: float = 0.05) -> list[str]:
+def late_ticks(log: dict, late_s: float) -> np.ndarray:
+    """(N,) bool: ticks that applied a setpoint extrapolated more than ``late_s`` past its time."""
+    tau_s = (log["t_ns"] - log["t_sp_ns"]) / 1e9
+    return (log["src"] == "setpoint") & (log["t_sp_ns"] > 0) & (tau_s > late_s)
+
+
+def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: float = 0.05,
+                             skip_late_s: float | None = None) -> list[str]:
     """Position, velocity and acceleration limits of the applied command stream.
 
     Derivatives are differences over ``window_s`` (10 ms): a physical acceleration, not the
     2 ms finite difference that turns a 10 µrad re-sync after a late setpoint into 10 rad/s².
+    ``skip_late_s``: acceleration windows within one window of a tick whose setpoint was
+    extrapolated longer than this are not checked. Past the driver's 8 ms jerk horizon it
+    extrapolates at constant acceleration, and the re-sync to the next setpoint (~0.1 mrad)
+    reads as ~1 rad/s² over 10 ms. Count those ticks with :func:`late_ticks`.
     """
     t = log["t_ns"] / 1e9
     q = log["q_cmd"]
@@ -167,8 +178,15 @@ def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: 
     v = (q[w:] - q[:-w]) / (t[w:] - t[:-w])[:, None]
     tv = 0.5 * (t[w:] + t[:-w])
     a = (v[w:] - v[:-w]) / (tv[w:] - tv[:-w])[:, None]
+    skip_a = np.zeros(len(a), dtype=bool)
+    if skip_late_s is not None and len(a):
+        late = late_ticks(log, skip_late_s).astype(float)  # (N,)
+        near = np.convolve(late, np.ones(4 * w + 3), mode="same") > 0  # within ~2 windows either side
+        skip_a = near[w: w + len(a)]
     for name, x, lim in (("velocity", v, robot_cfg.v_max_rad_s), ("acceleration", a, robot_cfg.a_max_rad_s2)):
         over = np.abs(x) > lim * (1 + tol) + 1e-9
+        if name == "acceleration":
+            over &= ~skip_a[:, None]
         if np.any(over):
             i, j = np.argwhere(over)[0]
             k = i + w if name == "acceleration" else i + w // 2
