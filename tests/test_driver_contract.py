@@ -414,7 +414,10 @@ def test_silent_stream_trips_watchdog_decelerates_within_limits_and_holds(h):
     hold = log["q_cmd"][after & (log["src"] == "hold")]
     assert len(hold) >= 3
     np.testing.assert_allclose(hold, hold[-1:].repeat(len(hold), 0))  # holding still
-    np.testing.assert_allclose(h.last.q_rad, hold[-1], atol=max(1e-9, h.spec.q_meas_tol_rad))
+    # The measured position settles at the hold (a loaded VM once read the fake Rizon 0.59 mrad
+    # short of it 5 ticks into the hold: the measurement lags the command).
+    tol = max(1e-9, h.spec.q_meas_tol_rad)
+    h.wait_state(lambda s: np.all(np.abs(s.q_rad - hold[-1]) <= tol), 1.0)
 
 
 def test_a_stream_that_ran_on_while_late_cannot_resume_a_braking_arm(h):
