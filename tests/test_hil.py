@@ -53,8 +53,9 @@ def test_all_scenarios_pass_on_the_simulator_and_write_report_and_plot(tmp_path)
     assert est["reaction_s"]["value"] < est["reaction_s"]["threshold"]
     assert sc["estop"]["metrics"]["rejected_after_estop"] > 0  # the stream went on and was refused
     stale = _checks(sc["stale_stream"])
-    # The driver stops once the last setpoint's 50 ms deadline has passed, not before.
-    assert 0.05 <= stale["detect_s"]["value"] <= stale["detect_s"]["threshold"]
+    # The driver stops once the last setpoint's 50 ms deadline has passed, not before (to one
+    # 2 ms tick: detection is timed on the driver's tick grid; a loaded VM read 49.966 ms).
+    assert 0.05 - period <= stale["detect_s"]["value"] <= stale["detect_s"]["threshold"]
     assert stale["expired_setpoint_rejected"]["ok"]
     killed = sc["runtime_killed"]["metrics"]
     assert killed["n_child_setpoints"] > 50 and 0.0 <= killed["last_setpoint_to_kill_s"] < 0.05
