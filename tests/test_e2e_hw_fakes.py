@@ -163,7 +163,9 @@ def test_deploy_on_hardware_driver_fakes(tmp_path):
                 deploy.wait()
         codes = kids.stop()
         fake.close()
-    diag = f"{out}\n--- ur_driver: {kids.tail('ur_driver')}\n--- yam_driver: {kids.tail('yam_driver')}"
+    sets = [ln for ln in fake_state.get("gripper_log", []) if ln.startswith("SET")]
+    diag = (f"{out}\n--- ur_driver: {kids.tail('ur_driver')}\n--- yam_driver: {kids.tail('yam_driver')}"
+            f"\n--- Robotiq SET lines ({len(sets)}), last: {sets[-6:]}; width {fake_state.get('gripper_width_m')}")
     assert code == 0, diag
     assert "episode terminated" in out, diag
     report = json.loads((run / "report.json").read_text())

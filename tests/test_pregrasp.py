@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -65,3 +66,39 @@ def test_the_lift_waits_for_a_closing_gripper_to_settle():
 def test_a_gripper_that_does_not_close_stops_the_episode(widths, needle):
     with pytest.raises(SafetyStop, match=needle):
         asyncio.run(Loop._await_gripper_closed(_loop(widths), timeout_s=0.3))
+
+
+def _streamer_loop(statuses):
+    """What _await_tracked reads: the streamer status, advanced through ``statuses`` per check."""
+    it = iter(statuses)
+    peers = SimpleNamespace(streamer=None)
+
+    def check():
+        peers.streamer = next(it, peers.streamer)
+
+    return SimpleNamespace(peers=peers, _check_peers=check)
+
+
+def _status(t_ns, plan_id, stop_reason="", mode="tracking"):
+    return SimpleNamespace(t_ns=t_ns, plan_id=plan_id, stop_reason=stop_reason, mode=mode)
+
+
+def test_a_scripted_motion_the_streamer_stopped_ends_the_episode_with_its_reason():
+    t0 = now_ns()
+    why = "driver manip stopped tracking the stream (mode stopping: setpoint stream expired after seq 9)"
+    statuses = [_status(t0 - 1, 3, "earlier stop")] * 3 + [_status(t0 + 200_000_000, 4, why)]
+    t_start = time.monotonic()
+    with pytest.raises(SafetyStop, match=r"pre_grasp motion \(plan 4\) interrupted: driver manip stopped"):
+        asyncio.run(Loop._await_tracked(_streamer_loop(statuses), 4, t0, t0 + 5_000_000_000, "pre_grasp"))
+    assert time.monotonic() - t_start < 1.0  # at once, not at the end of the plan
+
+
+def test_a_scripted_motion_tracked_to_its_end_passes_and_one_never_taken_stops():
+    t0 = now_ns()
+    # a stop reason from before the resume (status not newer than the settle time) is not this plan's
+    ok = [_status(t0 + 1, 3, "episode stopped before"), _status(t0 + 200_000_000, 4, mode="holding")]
+    asyncio.run(Loop._await_tracked(_streamer_loop(ok), 4, t0, t0 + 300_000_000, "home"))
+    t0 = now_ns()
+    with pytest.raises(SafetyStop, match=r"home motion \(plan 4\) was not taken by the streamer \(it reports plan 3"):
+        asyncio.run(Loop._await_tracked(_streamer_loop([_status(t0 + 200_000_000, 3, mode="holding")]), 4, t0,
+                                        t0 + 300_000_000, "home"))

@@ -109,7 +109,9 @@ def test_a_driver_that_stops_by_itself_is_restarted_where_it_holds(bus_cfg):
         tick(5)
         assert "driver manip stopped tracking the stream (mode stopping: setpoint stream expired)" in s.stopped
         assert s.seq["manip"] == seq["manip"] and s.seq["neck"] == seq["neck"] + 5  # the neck still streams
+        assert s._stop_text() == s.stopped  # published as streamer_status.stop_reason
         s._handle("cmd", StreamerCommand("resume", "new chunk", t), t)
+        assert s._stop_text() == "waiting for driver(s) ['manip'] to hold before restarting their stream"
         s._handle("plan", JointPlanMsg(7, t, ["manip"], np.array([t + 50 * dt, t + 60 * dt]),
                                        np.stack([home["manip"], q_goal])[None], np.array([6]),
                                        np.full((1, 2), np.nan)), t)
@@ -118,5 +120,5 @@ def test_a_driver_that_stops_by_itself_is_restarted_where_it_holds(bus_cfg):
         assert s.seq["manip"] == seq["manip"] and "manip" in s.resync
         s._on_state(_state("manip", q_cmd + 1e-4, "holding", t + 1, q_cmd))
         tick(1)
-        assert "manip" not in s.resync and s.seq["manip"] == seq["manip"] + 1
+        assert "manip" not in s.resync and s.seq["manip"] == seq["manip"] + 1 and s._stop_text() == ""
         np.testing.assert_array_equal(s.trackers["manip"].state[0], q_cmd)  # the commanded, not the measured

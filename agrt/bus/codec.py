@@ -15,7 +15,7 @@ import numpy as np
 
 from agrt.errors import DecodeError
 
-PROTOCOL_VERSION = 2  # 2: arm_state.q_cmd_rad
+PROTOCOL_VERSION = 3  # 2: arm_state.q_cmd_rad; 3: streamer_status.stop_reason
 ALLOWED_DTYPES = {"<f4", "<f8", "<i4", "<i8", "|u1", "<u2"}
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
 

@@ -235,6 +235,7 @@ class StreamerStatus(Message):
         "lateness_us": FloatMap(),
         "ticks": I64,
         "overruns": I64,
+        "stop_reason": Str(),  # why the arms were stopped since the last resume; "" while not
     }
     t_ns: int
     mode: str
@@ -248,6 +249,7 @@ class StreamerStatus(Message):
     lateness_us: dict[str, float]
     ticks: int
     overruns: int
+    stop_reason: str = ""
 
 
 @dataclass

@@ -33,6 +33,9 @@ GRIPPER_CLOSED_BY_M = 0.005
 GRIPPER_SETTLED_M = 0.0005
 GRIPPER_SETTLE_WINDOW_S = 0.1
 GRIPPER_CLOSE_TIMEOUT_S = 3.0
+# A streamer status this long after a resume + plan reflects them (it handles bus messages every
+# 2 ms tick and publishes status every 40 ms); an older one may still carry the previous stop.
+STATUS_SETTLE_NS = 100_000_000
 
 
 class Runtime:
@@ -117,8 +120,25 @@ class Runtime:
         if not res.ok:
             raise PlanningError(f"{kind} motion rejected: {res.reason}")
         self.command_streamer("resume", kind)
-        self._send(res, kind, now_ns())
-        await self._sleep_until(int(res.t_ns[-1]) + int(0.3e9))
+        t_sent_ns = now_ns()
+        self._send(res, kind, t_sent_ns)
+        await self._await_tracked(self._plan_id, t_sent_ns, int(res.t_ns[-1]) + int(0.3e9), kind)
+
+    async def _await_tracked(self, plan_id: int, t_sent_ns: int, t_end_ns: int, kind: str) -> None:
+        """Until ``t_end_ns``; SafetyStop as soon as the streamer reports a stop after the
+        plan was sent (a driver that stopped by itself, a predicted collision), or at the end
+        if it never took the plan. The next step assumes the arms got where this plan goes: a
+        loaded UR driver that stopped mid-way through the pre-grasp left the gripper open."""
+        while now_ns() < t_end_ns:
+            self._check_peers()
+            st = self.peers.streamer
+            if st is not None and st.t_ns > t_sent_ns + STATUS_SETTLE_NS and st.stop_reason:
+                raise SafetyStop(f"{kind} motion (plan {plan_id}) interrupted: {st.stop_reason}")
+            await asyncio.sleep(min(0.02, max(0.0, (t_end_ns - now_ns()) / 1e9)))
+        st = self.peers.streamer
+        if st is None or st.plan_id != plan_id:
+            raise SafetyStop(f"{kind} motion (plan {plan_id}) was not taken by the streamer (it reports plan "
+                             f"{None if st is None else st.plan_id}, mode {None if st is None else st.mode})")
 
     # -- perception / policy / planning stages -------------------------------------------
     async def observe(self, exposed_after_ns: int = 0):

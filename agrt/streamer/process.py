@@ -24,6 +24,7 @@ from agrt.streamer.tracker import RuckigTracker
 
 log = logging.getLogger("agrt.streamer")
 STATUS_EVERY_TICKS = 20
+STOP_REASON_MAX = 1024  # chars of the stop reason in the status (the schema allows 4096)
 
 
 BRAKE_MARGIN = 1.1  # on the braking travel
@@ -257,8 +258,16 @@ class Streamer:
         pid = self.trackers[self.roles[0]].plan_id
         msg = StreamerStatus(t_ns, self._mode(), self.roles, q, dq, -1 if pid is None else pid, 0,
                              self.faults[-5:], self.clock_desc, self.stats.summary(), self.ticks,
-                             self.clock.overruns)
+                             self.clock.overruns, self._stop_text()[:STOP_REASON_MAX])
         self._status_pub.put(msg.encode())
+
+    def _stop_text(self) -> str:
+        """Why plans do not run now: the stop since the last resume, or a driver resync."""
+        if self.stopped is not None:
+            return self.stopped
+        if self.resync:
+            return f"waiting for driver(s) {sorted(self.resync)} to hold before restarting their stream"
+        return ""
 
     def wait_for_states(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
