@@ -31,6 +31,13 @@ JERK_PAIR_MAX_S = 0.02  # two setpoints further apart than this give no jerk est
 # Rizon 4 sim (10 ms ticks) extrapolating 40 ms along one ran 5 mrad past the stream and its
 # stop ramp spiked at 58 rad/s² on the re-sync. 8 ms keeps the gain measured on UR5 logs.
 JERK_HORIZON_S = 0.008
+# A newly accepted setpoint whose sample at the tick differs from what the previous one gave
+# (a late stream extrapolated past JERK_HORIZON_S, then re-synchronised) is blended in over
+# RESYNC_S: the offset (position and velocity) decays along a cubic instead of stepping in one
+# tick. A 0.1 mrad step reads as 1 rad/s² over 10 ms; over 0.1 s the blend adds 6*0.1e-3/0.1²
+# = 0.06 rad/s². Offsets above RESYNC_MAX_RAD are a stream that jumped: not smoothed over.
+RESYNC_S = 0.1
+RESYNC_MAX_RAD = 1e-3
 # Slack of the resume check (_resume_gap) beyond what the limits reach in the elapsed ticks.
 RESUME_DQ_TOL_RAD_S = 1e-3
 RESUME_Q_TOL_RAD = 1e-4
@@ -107,6 +114,7 @@ class TrackingMixin:
             gap = self._resume_gap(q, dq, tick, sp.seq)
             if gap:
                 return self._reject("resume", gap)
+        self._blend = self._resync_offset(q, dq, t_sched_ns)
         self._active, self._jerk, self._t_applied_s, self._wd_armed = sp, jerk, time.monotonic(), True
         self.last_applied_seq = sp.seq
         if sp.gripper_m is not None and self.has_gripper:
@@ -123,7 +131,7 @@ class TrackingMixin:
         sp = self._active
         if self._motion == "tracking" and self._latched is None:
             if sp is not None and self._usable(sp):
-                q, dq, ddq = self._sample(sp, t_sched_ns)
+                q, dq, ddq = self._blended(*self._sample(sp, t_sched_ns), t_sched_ns)
                 return self._emit(tick, t_sched_ns, q, dq, ddq, "setpoint", sp.seq, sp.plan_id, sp.t_ns)
             self._begin_stop(f"setpoint stream expired after seq {self.last_applied_seq}")
         if self._ramp.active:
@@ -185,6 +193,40 @@ class TrackingMixin:
         q1 = sp.q_rad + sp.dq_rad_s * t1 + 0.5 * a0 * t1 * t1 + j * t1 ** 3 / 6.0
         # the commanded acceleration is the setpoint's own (the clamp in _emit counts an excess)
         return q1 + v1 * t2 + 0.5 * a1 * t2 * t2, v1 + a1 * t2, sp.ddq_rad_s2 + (a1 - a0)
+
+    def _resync_offset(self, q: np.ndarray, dq: np.ndarray, t_sched_ns: int) -> tuple | None:
+        """(e_q, e_dq, t0_ns) that keeps the command continuous when the active setpoint is
+        replaced by one whose sample (q, dq) at this tick differs; None when there is nothing to
+        blend (not tracking a stream, no difference, or one larger than RESYNC_MAX_RAD)."""
+        old = self._active
+        if old is None or self._motion != "tracking" or self.cmd.source != "setpoint":
+            return None
+        q_old, dq_old, ddq_old = self._sample(old, t_sched_ns)
+        if np.abs(q_old - q).max() > RESYNC_MAX_RAD:  # this step of the stream, not the running offset
+            return None
+        q_old, dq_old, _ = self._blended(q_old, dq_old, ddq_old, t_sched_ns)
+        e_q, e_dq = q_old - q, dq_old - dq
+        if not np.any(e_q) and not np.any(e_dq):
+            return None
+        return e_q, e_dq, t_sched_ns
+
+    def _blended(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                 t_sched_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, dq, ddq) plus the re-sync offset at the tick: a cubic from (e_q, e_dq) at t0 to
+        zero offset and velocity at t0 + RESYNC_S."""
+        if self._blend is None:
+            return q, dq, ddq
+        e_q, e_dq, t0_ns = self._blend
+        s = (t_sched_ns - t0_ns) / 1e9 / RESYNC_S
+        if s >= 1.0:
+            self._blend = None
+            return q, dq, ddq
+        s = max(s, 0.0)
+        T = RESYNC_S
+        off = e_q * (1 - 3 * s * s + 2 * s ** 3) + e_dq * T * (s - 2 * s * s + s ** 3)
+        d_off = e_q * (6 * s * s - 6 * s) / T + e_dq * (1 - 4 * s + 3 * s * s)
+        dd_off = e_q * (12 * s - 6) / (T * T) + e_dq * (6 * s - 4) / T
+        return q + off, dq + d_off, ddq + dd_off
 
     def _max_step(self, tick: int) -> np.ndarray:
         n_ticks = max(1, tick - self.cmd.tick)
@@ -276,7 +318,7 @@ class TrackingMixin:
             self.on_event(f"mode {self.mode}: {text}")
 
     def _begin_stop(self, reason: str) -> None:
-        self._active = None
+        self._active, self._blend = None, None
         if not self._enabled:
             return
         moving = np.any(self.cmd.dq_rad_s != 0) or np.any(self.cmd.ddq_rad_s2 != 0)

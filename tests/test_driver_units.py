@@ -14,6 +14,7 @@ from drivers.base import DriverParams, StopRamp
 from drivers.registry import get_driver_class, register
 from drivers.sim_arm import SimArmDriver
 from drivers.sim_log import check_limits, load_sim_log
+from agrt.bus.messages import Setpoint
 
 UR5 = load_robot("ur5")
 BUS = BusConfig(rig_id="unit", base_port=20000)
@@ -137,3 +138,80 @@ def test_a_late_setpoint_is_extrapolated_along_its_acceleration_ramp_up_to_a_max
     np.testing.assert_allclose(ddq, j * (0.012 + JERK_HORIZON_S), atol=1e-9)
     assert not d._jerk_between(prev, _sp(4, 0.012, *state(0.012), plan_id=2)).any()
     assert not d._jerk_between(prev, _sp(5, 0.2, *state(0.2))).any()
+
+
+class _SimClock:
+    """Stands in for the wall clock the driver's tracking code reads (ns and monotonic s)."""
+
+    t_ns = 0
+
+    def monotonic(self) -> float:
+        return self.t_ns / 1e9
+
+
+def _jerk_profile(t_s: float, j: float = 120.0) -> tuple[float, float, float]:
+    """(q, dq, ddq) of a streamer-like profile: rest, +j for 24 ms, hold, -j for 48 ms, hold, +j."""
+    q = v = a = 0.0
+    for dur, jj in ((0.5, 0), (0.024, j), (0.05, 0), (0.048, -j), (0.05, 0), (0.024, j), (9.0, 0)):
+        h = min(dur, t_s)
+        q, v, a = q + v * h + a * h * h / 2 + jj * h ** 3 / 6, v + a * h + jj * h * h / 2, a + jj * h
+        t_s -= h
+        if t_s <= 0:
+            break
+    return q, v, a
+
+
+def _replay_with_gap(monkeypatch, gap_start_s: float, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """UR5 driver ticks (2 ms) over 2 s of 500 Hz setpoints of _jerk_profile on two joints, none
+    arriving during the gap; returns (applied q (N, 6), true q (N, 6))."""
+    import drivers.tracking as tracking
+    from drivers.servo import Command
+
+    clock = _SimClock()
+    monkeypatch.setattr(tracking, "now_ns", lambda: clock.t_ns)
+    monkeypatch.setattr(tracking, "time", clock)
+    d = SimArmDriver(UR5, "manip", BUS, {})
+    q0, axis = UR5.q_home_rad.copy(), np.array([1.0, -0.7, 0, 0, 0, 0])
+    d._enabled, d.cmd = True, Command(q0.copy(), np.zeros(6), np.zeros(6), None)
+    period_ns, t0_ns, t_sp, seq = int(d.period_s * 1e9), 10**10, 0, 0
+    q_out, q_true = [], []
+    for tick in range(1, 1000):
+        t_tick = tick * period_ns
+        while t_sp + 2_000_000 <= t_tick + 1_000_000:  # each setpoint one tick ahead of its arrival
+            t_sp += 2_000_000
+            if not gap_start_s * 1e9 <= t_sp < (gap_start_s + gap_s) * 1e9:
+                p = _jerk_profile(t_sp / 1e9)
+                seq += 1
+                d._intake(Setpoint("manip", seq, t0_ns + t_sp, t0_ns + t_sp + 10**10,
+                                   q0 + axis * p[0], axis * p[1], axis * p[2], None, 1))
+        clock.t_ns = t0_ns + t_tick + 300_000
+        q_out.append(d._step(tick, t0_ns + t_tick).q_rad.copy())
+        q_true.append(q0 + axis * _jerk_profile(t_tick / 1e9)[0])
+    return np.array(q_out), np.array(q_true)
+
+
+def _acc_10ms(q: np.ndarray, period_s: float = 0.002) -> float:
+    w = int(round(0.01 / period_s))
+    v = (q[w:] - q[:-w]) / (w * period_s)
+    return float(np.abs((v[w:] - v[:-w]) / (w * period_s)).max())
+
+
+@pytest.mark.parametrize("gap_start_s, gap_s", [(0.500, 0.03), (0.570, 0.03), (0.600, 0.03)])
+def test_a_stream_resuming_after_a_gap_is_blended_in_not_stepped(monkeypatch, gap_start_s, gap_s):
+    """Setpoints missing for 20-30 ms in a jerk phase: extrapolated at constant acceleration past
+    JERK_HORIZON_S, the command is off by up to 0.5 mrad / 0.03 rad/s when the stream resumes.
+    Stepping onto it read as 5.0-10.4 rad/s² over 10 ms (the profile peaks at 2.88); blended in
+    over RESYNC_S, 3.7-4.7, and the offset is gone after the blend."""
+    import drivers.tracking as tracking
+
+    q, q_true = _replay_with_gap(monkeypatch, gap_start_s, gap_s)
+    peak = _acc_10ms(q_true)
+    assert peak == pytest.approx(2.88, abs=0.01)
+    print(f"10 ms acceleration: profile {peak:.2f}, blended {_acc_10ms(q):.2f} rad/s²")
+    assert _acc_10ms(q) < peak + 2.0
+    assert np.abs(q - q_true).max() < 1.5e-3  # rad, during the gap and the blend
+    np.testing.assert_allclose(q[-50:], q_true[-50:], atol=1e-12)  # nothing left after it
+    monkeypatch.setattr(tracking, "RESYNC_MAX_RAD", -1.0)  # every re-sync stepped, as before
+    q_step, _ = _replay_with_gap(monkeypatch, gap_start_s, gap_s)
+    print(f"stepped {_acc_10ms(q_step):.2f} rad/s²")
+    assert _acc_10ms(q_step) > max(peak + 2.0, _acc_10ms(q) + 1.0)
