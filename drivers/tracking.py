@@ -195,12 +195,18 @@ class TrackingMixin:
         return q1 + v1 * t2 + 0.5 * a1 * t2 * t2, v1 + a1 * t2, sp.ddq_rad_s2 + (a1 - a0)
 
     def _resync_offset(self, q: np.ndarray, dq: np.ndarray, t_sched_ns: int) -> tuple | None:
-        """(e_q, e_dq, t0_ns) that keeps the command continuous when the active setpoint is
-        replaced by one whose sample (q, dq) at this tick differs; None when there is nothing to
-        blend (not tracking a stream, no difference, or one larger than RESYNC_MAX_RAD)."""
+        """(e_q, e_dq, t0_ns) that keeps the command continuous when a stream resumes: the last
+        command was extrapolated past JERK_HORIZON_S and this setpoint's sample (q, dq) differs
+        from it. Otherwise the running blend, if any; None when there is nothing to blend (not
+        tracking a stream, no difference, or a step larger than RESYNC_MAX_RAD)."""
         old = self._active
         if old is None or self._motion != "tracking" or self.cmd.source != "setpoint":
             return None
+        if self.cmd.t_ns - self.cmd.t_setpoint_ns <= JERK_HORIZON_S * 1e9:
+            # the last command followed the stream (within the jerk horizon): its step to this
+            # setpoint is the stream's own (a Rizon 4 samples every 5th, 10 ms apart); blending
+            # that too filtered every jerk change (3.17 rad/s² against 3.0 in a dry run)
+            return self._blend
         q_old, dq_old, ddq_old = self._sample(old, t_sched_ns)
         if np.abs(q_old - q).max() > RESYNC_MAX_RAD:  # this step of the stream, not the running offset
             return None

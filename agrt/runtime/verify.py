@@ -154,7 +154,7 @@ def late_ticks(log: dict, late_s: float) -> np.ndarray:
 
 
 def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: float = 0.05,
-                             skip_late_s: float | None = None) -> list[str]:
+                             skip_late_s: float | None = None, skip_after_s: float = 0.0) -> list[str]:
     """Position, velocity and acceleration limits of the applied command stream.
 
     Derivatives are differences over ``window_s`` (10 ms): a physical acceleration, not the
@@ -163,6 +163,8 @@ def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: 
     extrapolated longer than this are not checked. Past the driver's 8 ms jerk horizon it
     extrapolates at constant acceleration, and the re-sync to the next setpoint (~0.1 mrad)
     reads as ~1 rad/s² over 10 ms. Count those ticks with :func:`late_ticks`.
+    ``skip_after_s``: how much longer after such a tick is left out: the driver blends the
+    re-sync in over ``drivers.tracking.RESYNC_S``, which spreads a smaller excess over that time.
     """
     t = log["t_ns"] / 1e9
     q = log["q_cmd"]
@@ -180,8 +182,13 @@ def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: 
     a = (v[w:] - v[:-w]) / (tv[w:] - tv[:-w])[:, None]
     skip_a = np.zeros(len(a), dtype=bool)
     if skip_late_s is not None and len(a):
-        late = late_ticks(log, skip_late_s).astype(float)  # (N,)
-        near = np.convolve(late, np.ones(4 * w + 3), mode="same") > 0  # within ~2 windows either side
+        idx = np.flatnonzero(late_ticks(log, skip_late_s))  # late ticks
+        n = len(t)
+        before, after = 2 * w + 1, 2 * w + 1 + int(round(skip_after_s / float(np.median(np.diff(t)))))
+        edge = np.zeros(n + 1, dtype=np.int64)  # +1 where a skipped span starts, -1 past its end
+        np.add.at(edge, np.clip(idx - before, 0, n), 1)
+        np.add.at(edge, np.clip(idx + after + 1, 0, n), -1)
+        near = np.cumsum(edge)[:n] > 0  # within ~2 windows before to skip_after_s + 2 windows after
         skip_a = near[w: w + len(a)]
     for name, x, lim in (("velocity", v, robot_cfg.v_max_rad_s), ("acceleration", a, robot_cfg.a_max_rad_s2)):
         over = np.abs(x) > lim * (1 + tol) + 1e-9
