@@ -31,11 +31,12 @@ JERK_PAIR_MAX_S = 0.02  # two setpoints further apart than this give no jerk est
 # Rizon 4 sim (10 ms ticks) extrapolating 40 ms along one ran 5 mrad past the stream and its
 # stop ramp spiked at 58 rad/s² on the re-sync. 8 ms keeps the gain measured on UR5 logs.
 JERK_HORIZON_S = 0.008
-# A newly accepted setpoint whose sample at the tick differs from what the previous one gave
-# (a late stream extrapolated past JERK_HORIZON_S, then re-synchronised) is blended in over
+# After a late stretch (the last command extrapolated past JERK_HORIZON_S) the first setpoint's
+# sample differs from that command by up to ~0.5 mrad and 0.03 rad/s. It is blended in over
 # RESYNC_S: the offset (position and velocity) decays along a cubic instead of stepping in one
-# tick. A 0.1 mrad step reads as 1 rad/s² over 10 ms; over 0.1 s the blend adds 6*0.1e-3/0.1²
-# = 0.06 rad/s². Offsets above RESYNC_MAX_RAD are a stream that jumped: not smoothed over.
+# tick (a 0.1 mrad step alone reads as 1 rad/s² over 10 ms; replay in test_driver_units: 10 ms
+# accelerations 5.0-10.4 -> 3.9-4.9 rad/s² on a 2.88 rad/s² profile). A step above
+# RESYNC_MAX_RAD is a stream that jumped: not smoothed over.
 RESYNC_S = 0.1
 RESYNC_MAX_RAD = 1e-3
 # Slack of the resume check (_resume_gap) beyond what the limits reach in the elapsed ticks.
