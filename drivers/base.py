@@ -104,7 +104,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         self._pending: Setpoint | None = None
         self._active: Setpoint | None = None
         self._jerk = np.zeros(self.dof)  # rad/s³, the active setpoint's extrapolation jerk
-        self._blend: tuple | None = None  # (e_q (n,) rad, e_dq (n,) rad/s, t0_ns): re-sync offset
+        self._blend: tuple | None = None  # (e_q rad, e_dq rad/s, t_ns, e_ddq rad/s²), each (n,): re-sync offset
         self._t_applied_s = 0.0  # monotonic time the active setpoint was accepted
         self._wd_armed = False
         self._last_rx_seq = -1

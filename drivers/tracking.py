@@ -32,13 +32,18 @@ JERK_PAIR_MAX_S = 0.02  # two setpoints further apart than this give no jerk est
 # stop ramp spiked at 58 rad/s² on the re-sync. 8 ms keeps the gain measured on UR5 logs.
 JERK_HORIZON_S = 0.008
 # After a late stretch (the last command extrapolated past JERK_HORIZON_S) the first setpoint's
-# sample differs from that command by up to ~0.5 mrad and 0.03 rad/s. It is blended in over
-# RESYNC_S: the offset (position and velocity) decays along a cubic instead of stepping in one
-# tick (a 0.1 mrad step alone reads as 1 rad/s² over 10 ms; replay in test_driver_units: 10 ms
-# accelerations 5.0-10.4 -> 3.9-4.9 rad/s² on a 2.88 rad/s² profile). A step above
-# RESYNC_MAX_RAD is a stream that jumped: not smoothed over.
+# sample differs from that command by up to ~0.5 mrad and 0.03 rad/s. The driver does not step
+# onto it: the offset (position and velocity) decays like a damped spring with a settling time
+# of about RESYNC_S, its acceleration limited to what the stream leaves of a_max (at least
+# RESYNC_MIN_AUTHORITY of it). Stepping read as up to 10 rad/s² over 10 ms on a 2.88 rad/s²
+# profile (replay in test_driver_units); a fixed 0.1 s cubic blend halved that but added its
+# acceleration to the stream's own peak (3 of 20 Rizon 4 book episodes 5-9 % over a_max).
+# A step above RESYNC_MAX_RAD is a stream that jumped: not smoothed over.
 RESYNC_S = 0.1
+RESYNC_K_P, RESYNC_K_D = 6.0 / RESYNC_S ** 2, 4.0 / RESYNC_S  # 1/s², 1/s: damping ratio 0.82
+RESYNC_MIN_AUTHORITY = 0.02
 RESYNC_MAX_RAD = 1e-3
+RESYNC_DONE_RAD, RESYNC_DONE_RAD_S = 1e-9, 1e-7  # offset treated as gone below these
 # Slack of the resume check (_resume_gap) beyond what the limits reach in the elapsed ticks.
 RESUME_DQ_TOL_RAD_S = 1e-3
 RESUME_Q_TOL_RAD = 1e-4
@@ -196,10 +201,11 @@ class TrackingMixin:
         return q1 + v1 * t2 + 0.5 * a1 * t2 * t2, v1 + a1 * t2, sp.ddq_rad_s2 + (a1 - a0)
 
     def _resync_offset(self, q: np.ndarray, dq: np.ndarray, t_sched_ns: int) -> tuple | None:
-        """(e_q, e_dq, t0_ns) that keeps the command continuous when a stream resumes: the last
-        command was extrapolated past JERK_HORIZON_S and this setpoint's sample (q, dq) differs
-        from it. Otherwise the running blend, if any; None when there is nothing to blend (not
-        tracking a stream, no difference, or a step larger than RESYNC_MAX_RAD)."""
+        """Offset state (e_q, e_dq, t_ns, e_ddq) that keeps the command continuous when a stream
+        resumes: the last command was extrapolated past JERK_HORIZON_S and this setpoint's
+        sample (q, dq) differs from it. Otherwise the running offset, if any; None when there
+        is nothing to blend (not tracking a stream, no difference, or a step larger than
+        RESYNC_MAX_RAD)."""
         old = self._active
         if old is None or self._motion != "tracking" or self.cmd.source != "setpoint":
             return None
@@ -215,25 +221,28 @@ class TrackingMixin:
         e_q, e_dq = q_old - q, dq_old - dq
         if not np.any(e_q) and not np.any(e_dq):
             return None
-        return e_q, e_dq, t_sched_ns
+        return e_q, e_dq, t_sched_ns, np.zeros(self.dof)
 
     def _blended(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
                  t_sched_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, dq, ddq) plus the re-sync offset at the tick: a cubic from (e_q, e_dq) at t0 to
-        zero offset and velocity at t0 + RESYNC_S."""
+        """(q, dq, ddq) of the stream plus the re-sync offset, advanced to the tick: a damped
+        spring toward zero whose acceleration fits in what ``ddq`` leaves of a_max."""
         if self._blend is None:
             return q, dq, ddq
-        e_q, e_dq, t0_ns = self._blend
-        s = (t_sched_ns - t0_ns) / 1e9 / RESYNC_S
-        if s >= 1.0:
-            self._blend = None
-            return q, dq, ddq
-        s = max(s, 0.0)
-        T = RESYNC_S
-        off = e_q * (1 - 3 * s * s + 2 * s ** 3) + e_dq * T * (s - 2 * s * s + s ** 3)
-        d_off = e_q * (6 * s * s - 6 * s) / T + e_dq * (1 - 4 * s + 3 * s * s)
-        dd_off = e_q * (12 * s - 6) / (T * T) + e_dq * (6 * s - 4) / T
-        return q + off, dq + d_off, ddq + dd_off
+        e_q, e_dq, t_ns, e_ddq = self._blend
+        dt_s = (t_sched_ns - t_ns) / 1e9
+        if dt_s > 0:  # once per tick (this is also called for the old setpoint at a re-sync)
+            # what the stream leaves of a_max, less what its jerk may add within one tick
+            head = self.a_max_rad_s2 - np.abs(ddq) - self.j_max_rad_s3 * self.period_s
+            head = np.maximum(head, RESYNC_MIN_AUTHORITY * self.a_max_rad_s2)
+            e_ddq = np.clip(-RESYNC_K_P * e_q - RESYNC_K_D * e_dq, -head, head)
+            e_q = e_q + e_dq * dt_s + 0.5 * e_ddq * dt_s * dt_s
+            e_dq = e_dq + e_ddq * dt_s
+            if np.abs(e_q).max() < RESYNC_DONE_RAD and np.abs(e_dq).max() < RESYNC_DONE_RAD_S:
+                self._blend = None
+                return q, dq, ddq
+            self._blend = (e_q, e_dq, t_sched_ns, e_ddq)
+        return q + e_q, dq + e_dq, ddq + e_ddq
 
     def _max_step(self, tick: int) -> np.ndarray:
         n_ticks = max(1, tick - self.cmd.tick)

@@ -161,21 +161,22 @@ def _jerk_profile(t_s: float, j: float = 120.0) -> tuple[float, float, float]:
     return q, v, a
 
 
-def _replay_with_gap(monkeypatch, gap_start_s: float, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """UR5 driver ticks (2 ms) over 2 s of 500 Hz setpoints of _jerk_profile on two joints, none
-    arriving during the gap; returns (applied q (N, 6), true q (N, 6))."""
+def _replay_with_gap(monkeypatch, robot, gap_start_s: float, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Driver ticks (UR5 2 ms, Rizon 4 10 ms) over 2 s of 500 Hz setpoints of _jerk_profile on
+    two joints, none arriving during the gap; returns (applied q (N, n), true q (N, n))."""
     import drivers.tracking as tracking
     from drivers.servo import Command
 
     clock = _SimClock()
     monkeypatch.setattr(tracking, "now_ns", lambda: clock.t_ns)
     monkeypatch.setattr(tracking, "time", clock)
-    d = SimArmDriver(UR5, "manip", BUS, {})
-    q0, axis = UR5.q_home_rad.copy(), np.array([1.0, -0.7, 0, 0, 0, 0])
-    d._enabled, d.cmd = True, Command(q0.copy(), np.zeros(6), np.zeros(6), None)
+    d = SimArmDriver(robot, "manip", BUS, {})
+    n = robot.dof
+    q0, axis = robot.q_home_rad.copy(), np.r_[1.0, -0.7, np.zeros(n - 2)]
+    d._enabled, d.cmd = True, Command(q0.copy(), np.zeros(n), np.zeros(n), None)
     period_ns, t0_ns, t_sp, seq = int(d.period_s * 1e9), 10**10, 0, 0
     q_out, q_true = [], []
-    for tick in range(1, 1000):
+    for tick in range(1, int(2e9 // period_ns)):
         t_tick = tick * period_ns
         while t_sp + 2_000_000 <= t_tick + 1_000_000:  # each setpoint one tick ahead of its arrival
             t_sp += 2_000_000
@@ -190,28 +191,32 @@ def _replay_with_gap(monkeypatch, gap_start_s: float, gap_s: float) -> tuple[np.
     return np.array(q_out), np.array(q_true)
 
 
-def _acc_10ms(q: np.ndarray, period_s: float = 0.002) -> float:
+def _acc_10ms(q: np.ndarray, period_s: float) -> float:
     w = int(round(0.01 / period_s))
     v = (q[w:] - q[:-w]) / (w * period_s)
     return float(np.abs((v[w:] - v[:-w]) / (w * period_s)).max())
 
 
+@pytest.mark.parametrize("robot", ["ur5", "flexiv_rizon4"])
 @pytest.mark.parametrize("gap_start_s, gap_s", [(0.500, 0.03), (0.570, 0.03), (0.600, 0.03)])
-def test_a_stream_resuming_after_a_gap_is_blended_in_not_stepped(monkeypatch, gap_start_s, gap_s):
-    """Setpoints missing for 20-30 ms in a jerk phase: extrapolated at constant acceleration past
+def test_a_stream_resuming_after_a_gap_is_blended_in_within_the_limits(monkeypatch, robot, gap_start_s, gap_s):
+    """Setpoints missing for 30 ms in a jerk phase: extrapolated at constant acceleration past
     JERK_HORIZON_S, the command is off by up to 0.5 mrad / 0.03 rad/s when the stream resumes.
-    Stepping onto it read as 5.0-10.4 rad/s² over 10 ms (the profile peaks at 2.88); blended in
-    over RESYNC_S, 3.9-4.9 (at most 55 % of the excess), and the offset is gone after the blend."""
+    Stepping onto it read as up to 10.4 rad/s² over 10 ms on a UR5, 5.4 on a Rizon 4 (the
+    profile peaks at 2.88). Blended in with the acceleration the stream leaves: within the limit
+    (UR5 4.0, Rizon 4 3.0 rad/s²); the price is a transient offset from the stream, up to 5.5 mrad
+    here where the profile leaves the Rizon 4 only 4 % of a_max; gone afterwards."""
     import drivers.tracking as tracking
 
-    q, q_true = _replay_with_gap(monkeypatch, gap_start_s, gap_s)
-    peak = _acc_10ms(q_true)
+    cfg = load_robot(robot)
+    period_s = 1.0 / cfg.native_rate_hz
+    q, q_true = _replay_with_gap(monkeypatch, cfg, gap_start_s, gap_s)
+    peak, a_max = _acc_10ms(q_true, period_s), float(cfg.a_max_rad_s2[0])
     assert peak == pytest.approx(2.88, abs=0.01)
-    print(f"10 ms acceleration: profile {peak:.2f}, blended {_acc_10ms(q):.2f} rad/s²")
-    assert _acc_10ms(q) < peak + 2.1
-    assert np.abs(q - q_true).max() < 1.5e-3  # rad, during the gap and the blend
-    np.testing.assert_allclose(q[-50:], q_true[-50:], atol=1e-12)  # nothing left after it
     monkeypatch.setattr(tracking, "RESYNC_MAX_RAD", -1.0)  # every re-sync stepped, as before
-    q_step, _ = _replay_with_gap(monkeypatch, gap_start_s, gap_s)
-    print(f"stepped {_acc_10ms(q_step):.2f} rad/s²")
-    assert _acc_10ms(q) - peak < 0.6 * (_acc_10ms(q_step) - peak)  # at most 60 % of the excess
+    q_step, _ = _replay_with_gap(monkeypatch, cfg, gap_start_s, gap_s)
+    print(f"{robot} gap at {gap_start_s} s: 10 ms acceleration profile {peak:.2f}, blended {_acc_10ms(q, period_s):.3f}, "
+          f"stepped {_acc_10ms(q_step, period_s):.2f} rad/s²; offset up to {np.abs(q - q_true).max() * 1e3:.2f} mrad")
+    assert _acc_10ms(q, period_s) <= a_max * 1.01
+    assert np.abs(q - q_true).max() < 6e-3  # rad, during the gap and the blend
+    np.testing.assert_allclose(q[-20:], q_true[-20:], atol=1e-8)  # nothing left after it
