@@ -6,6 +6,7 @@ streamer's answer to a driver that stopped by itself."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from agrt.bus.messages import ArmState, JointPlanMsg, StreamerCommand
 from agrt.bus.session import Bus
@@ -43,14 +44,16 @@ def _toward_the_table(rig, kin, scene):
     raise AssertionError(f"no shoulder move of {k.config.name} reaches the table")
 
 
-def test_a_fast_arm_heading_into_the_table_stops_before_touching_it(bus_cfg):
+@pytest.mark.parametrize("brake_padding_m", [None, 0.005])  # the planner's 1 cm, the deployed 5 mm
+def test_a_fast_arm_heading_into_the_table_stops_before_touching_it(bus_cfg, brake_padding_m):
     rig = load_rig(None, manipulator="ur5").model_copy(update={"bus": bus_cfg})
     kin = build_arms(rig)
     scene, bare = build_scene(rig, kin), build_scene(rig, kin, padding_m=0.0)
+    guard = None if brake_padding_m is None else build_scene(rig, kin, padding_m=brake_padding_m)
     home, q_hit = _toward_the_table(rig, kin, scene)
     q_goal = home["manip"] + 2.0 * (q_hit - home["manip"])  # aimed well into the table
     with Bus(rig.bus, "streamer") as bus:
-        s = Streamer(rig, bus, kin, scene)
+        s = Streamer(rig, bus, kin, scene, guard_scene=guard)
         for r, q in home.items():
             s.trackers[r].reset(q)
         t0 = 10_000_000_000

@@ -159,6 +159,11 @@ class StreamerConfig(StrictModel):
     spin_s: float = Field(default=0.00015, ge=0, le=0.005)
     realtime_priority: int = Field(default=50, ge=0, le=99)  # 0 = do not ask for SCHED_FIFO
     runtime_timeout_s: float = Field(default=0.3, gt=0, le=5)
+    # The braking guard (the arms must be able to stop short of contact) checks the stop path
+    # with this padding, the setpoints with the planner's: plan and track 1 cm clear, always
+    # able to stop 5 mm clear. With the planner's 1 cm for both, a UR5 sliding a book into its
+    # slot was stopped in 5 of 20 episodes because its braking overshoot reached the 1 cm margin.
+    brake_padding_m: float = Field(default=0.005, ge=0, le=0.1)
 
 
 class PlannerConfig(StrictModel):

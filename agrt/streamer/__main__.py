@@ -27,11 +27,13 @@ def main(argv=None) -> int:
         rig = load_rig(a.rig)
         kin = build_arms(rig)
         scene = build_scene(rig, kin)
+        guard_scene = build_scene(rig, kin, padding_m=min(rig.streamer.brake_padding_m,
+                                                          rig.planner.collision_padding_m))
     except AgrtError as e:
         print(f"streamer: {e}", file=sys.stderr)
         return 2
     with Bus(rig.bus, "streamer") as bus:
-        s = Streamer(rig, bus, kin, scene, linger_s=a.linger_s)
+        s = Streamer(rig, bus, kin, scene, linger_s=a.linger_s, guard_scene=guard_scene)
         set_on_signals(s.shutdown)
         try:
             s.wait_for_states(a.state_timeout_s)

@@ -57,8 +57,11 @@ def stopping_point(q_rad, dq_rad_s, a_max_rad_s2, j_max_rad_s3, q_min_rad, q_max
 
 
 class Streamer:
-    def __init__(self, rig, bus, kin: dict, scene, linger_s: float = 2.0):
+    def __init__(self, rig, bus, kin: dict, scene, linger_s: float = 2.0, guard_scene=None):
+        """``scene`` checks every setpoint; ``guard_scene`` (default: ``scene``) the braking paths,
+        with ``streamer.brake_padding_m`` in a deployment."""
         self.rig, self.bus, self.kin, self.scene = rig, bus, kin, scene
+        self.guard_scene = scene if guard_scene is None else guard_scene
         self.cfg = rig.streamer
         self.roles = list(kin)
         self.dt_s = 1.0 / self.cfg.rate_hz
@@ -208,7 +211,7 @@ class Streamer:
         n = min(BRAKE_PATH_SAMPLES, int(np.ceil(travel / BRAKE_PATH_STEP_RAD)))
         fractions = (1.0,) if n == 1 else (1.0, (1 + self.ticks % (n - 1)) / n)
         for f in fractions:
-            contacts = self.scene.check(at(f))
+            contacts = self.guard_scene.check(at(f))
             if contacts:
                 return self._stop_all(f"collision predicted before the arms could stop (braking now from the "
                                       f"setpoint, {f:.0%} of the way): {contacts[0].a} vs {contacts[0].b}", True)
