@@ -3,13 +3,13 @@
 # time and nothing else running. Run from a clone at a fixed commit (SRC) so that work on the
 # main checkout cannot change a running batch; OUT collects the reports.
 SRC=${SRC:-/work/evalsrc}
-OUT=${OUT:-/work/evals6d}
+OUT=${OUT:-/work/evals6e}
 PY=${PY:-/work/main/.venv/bin/python}
 cd $SRC
 export PYTHONPATH=$SRC
-rows=("book flexiv_rizon4 av" "book ur5 av" "pour flexiv_rizon4 av" "pour ur5 av" "book ur5 fixed" "book flexiv_rizon4 fixed"
-      "pour ur5 fixed" "bread ur5 av" "bread flexiv_rizon4 av" "pour flexiv_rizon4 fixed" "bread ur5 fixed" "bread flexiv_rizon4 fixed")
-port=${PORT:-39000}
+rows=("book ur5 av" "book flexiv_rizon4 av" "pour flexiv_rizon4 av" "pour ur5 av" "bread ur5 av" "bread flexiv_rizon4 av"
+      "book ur5 fixed" "book flexiv_rizon4 fixed" "pour ur5 fixed" "pour flexiv_rizon4 fixed" "bread ur5 fixed" "bread flexiv_rizon4 fixed")
+port=${PORT:-40000}
 mkdir -p $OUT
 for row in "${rows[@]}"; do
   set -- $row
