@@ -145,6 +145,30 @@ def test_once_at_the_safe_height_the_object_never_goes_back_to_the_approach_poin
     assert not torch.allclose(wps[0], A) and abs(float(wps[0][2] - (F[2] + pol.align_dz))) < 1e-6  # via L
 
 
+def test_book_transit_holds_the_align_height_over_the_shelf_until_near_the_slot():
+    """An object estimate 8 mm low over the shelf's books (the camera sees the book's top
+    obliquely) must not lower the path: restarting each chunk from it sank the book to within
+    the planner's padding of book_1, which then rejected every chunk at step 0 (CI, seed 101).
+    Near the slot the path starts where the object is (it descends there)."""
+    task = load_task("book")
+    pol = TaskPolicy(task, True)
+    F = pol.nominal.clone()
+    L_z = float(F[2]) + pol.align_dz
+    pol.phase_start(pol.approach.clone(), F)  # at A: safe from now on
+    over_books = torch.tensor([float(F[0]) - 0.2, float(F[1]) - 0.1, L_z - 0.008])
+    start, wps = pol.phase_start(over_books, F)
+    assert abs(float(start[2]) - L_z) < 1e-6 and torch.allclose(start[:2], over_books[:2])
+    assert float(pol.sample(start, wps)[:, 2].min()) >= L_z - 1e-6  # no step below L on the way
+    above_slot = torch.tensor([float(F[0]), float(F[1]) + 0.03, L_z - 0.05])  # outside descend_box in y
+    start, _ = pol.phase_start(above_slot, F)
+    assert torch.allclose(start, above_slot)  # near F: not lifted back up
+    pol_free = TaskPolicy(load_task("bread"), True)  # tasks without the flag keep the old start
+    A = pol_free.approach.clone()
+    pol_free.phase_start(A, pol_free.nominal)
+    low = A - torch.tensor([0.0, 0.0, 0.03])
+    assert torch.allclose(pol_free.phase_start(low, pol_free.nominal)[0], low)
+
+
 def test_warm_up_leaves_no_episode_state_behind(tmp_path):
     """The loader's warm-up runs the policy on a synthetic cloud; its buffers (episode memory)
     are restored, so the first real chunk still lifts the bread via A (the warm-up's high
@@ -170,4 +194,9 @@ def test_a_sliver_of_the_slot_keeps_the_head_searching_until_the_whole_patch_is_
     assert float(torch.linalg.vector_norm(head[0, -1, :3])) > 0.05 and not bool(pol.has_mem)
     _, head, _ = pol(_cloud(rig, scene, _orbit(task, T_cam0, 0.2), _crop(task)))
     assert torch.allclose(head[0, :, :3], torch.zeros(20, 3), atol=1e-6) and bool(pol.has_mem)
-    assert np.linalg.norm(pol.mem_target.numpy()[:2] - sc.T_world_target[:2, 3]) < 0.005
+    # the policy aims short of the slot's depth (world +x) by its stand-off from the patch
+    patch = next(p for p in task.fixture.parts if p.name == "patch_1")
+    standoff_x_m = (patch.xyz_m[1] - task.targets[1].xyz_m[1]) + task.policy.target_from_points_m[0]
+    assert 0.0 < -standoff_x_m < 0.006
+    expected = sc.T_world_target[:2, 3] + np.array([standoff_x_m, 0.0])
+    assert np.linalg.norm(pol.mem_target.numpy()[:2] - expected) < 0.005

@@ -13,7 +13,9 @@ is loaded once per episode):
   target -> approach waypoint A, then align L (target + align_dz up), then down to the target F;
   at a safe height (once there: for the rest of the episode) -> L then F; below L within
   ``descend_box`` (|dx|, |dy|) of F -> straight down onto F. Poses along the path at
-  ``speed`` with steps due at t_obs + k dt; the object is tilted about its x axis in
+  ``speed`` with steps due at t_obs + k dt; with ``hold_align_height``, a path at the safe height
+  away from F starts no lower than L (the estimate reads low; restarting from it each chunk sank
+  the book onto the shelf's books); the object is tilted about its x axis in
   proportion to the progress from L to F (pouring), otherwise kept upright;
 - head (relative to the head at t_obs): while the target is unseen, an orbit about an axis
   (head frame) through a point ``orbit_radius`` ahead of the camera, so the view sweeps
@@ -74,6 +76,7 @@ class TaskPolicy(nn.Module):
         self.target_width = float(p.target_width_m)
         self.target_top = float(p.target_top_m)
         self.register_buffer("descend_box", torch.tensor(p.descend_box_m, dtype=torch.float32))
+        self.hold_align = bool(p.hold_align_height)
         self.half_h = float(o.size_m[2]) / 2
         self.tilt = float(p.tilt_rad)
         self.step_m = float(p.speed_m_s) * dt_s
@@ -147,7 +150,10 @@ class TaskPolicy(nn.Module):
         via_a = torch.stack([self.approach, L, F])
         via_l = torch.stack([L, L, F])
         down = torch.stack([F, F, F])
-        start = torch.where(descending, torch.stack([F[0], F[1], p0[2]]), p0)
+        far = ~torch.all(torch.abs(p0[:2] - F[:2]) < 2 * self.descend_box)
+        held = torch.stack([p0[0], p0[1], torch.maximum(p0[2], L[2])])
+        start = torch.where(descending, torch.stack([F[0], F[1], p0[2]]),
+                            torch.where(safe & far & torch.tensor(self.hold_align), held, p0))
         return start, torch.where(descending, down, torch.where(safe, via_l, via_a))
 
     def sample(self, p0: torch.Tensor, wps: torch.Tensor) -> torch.Tensor:

@@ -99,6 +99,10 @@ class PolicySpec(StrictModel):
     tol_m: float = Field(default=0.012, gt=0, le=0.1)
     # below L within (|dx|, |dy|) of F: only descend (loose along a slot's depth, tight across it)
     descend_box_m: tuple[float, float] = (0.025, 0.025)
+    # Once at the safe height and away from F (outside 2 x descend_box), move at no lower than
+    # L: the object estimate reads up to ~1 cm low, and a path restarted from it each chunk
+    # sinks towards what it passes over (the shelf's books)
+    hold_align_height: bool = False
     # Head search: orbit about an axis through a point radius_m ahead of the camera (head
     # frame), at rate_rad_s, while the target is unseen.
     orbit_axis_head: Vec3 = (0.0, 1.0, 0.0)

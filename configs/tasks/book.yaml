@@ -45,8 +45,12 @@ policy:
   target_colour_rgb: [0.95, 0.85, 0.10]
   target_z_band_m: [0.0, 0.11]
   target_min_points: 15
-  target_from_points_m: [-0.1025, 0.0, 0.0]
+  # the patch is 0.1025 m behind the target; aim 3.5 mm short of that: stereo spreads the x
+  # estimate over about +-7 mm, and behind the book only 5 mm is left before the planner's
+  # padding reaches the patch (in front, the stage-3 radius leaves 15 mm)
+  target_from_points_m: [-0.106, 0.0, 0.0]
   descend_box_m: [0.08, 0.02]
+  hold_align_height: true
   target_width_m: 0.05
   target_x_quantile: 0.8
   target_z_m: 0.12
