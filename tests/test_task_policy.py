@@ -145,6 +145,35 @@ def test_once_at_the_safe_height_the_object_never_goes_back_to_the_approach_poin
     assert not torch.allclose(wps[0], A) and abs(float(wps[0][2] - (F[2] + pol.align_dz))) < 1e-6  # via L
 
 
+
+@pytest.mark.parametrize("seed", [0, 8])
+def test_book_carried_over_the_shelf_is_located_by_its_near_edge(seed):
+    """The head sees the carried book's top obliquely from the shelf's front: the median of its
+    top-face points lies 2-7 cm short of the centre (the near part is dense, the far part
+    sparse), which sent the book back each chunk; the near edge + half its length is exact."""
+    task, sc, rig, scene, T_obj, T_cam0 = _setup("book", seed)
+    T = np.eye(4)
+    T[:3, 3] = sc.T_world_target[:3, 3] + np.array([-0.08, -0.05, task.policy.align_dz_m])  # in transit
+    scene.set_object_pose(T)
+    median_task = task.model_copy(update={"policy": task.policy.model_copy(update={"object_edge": (0, 0)})})
+    for angle in (0.3, 0.9):
+        pts = _cloud(rig, scene, _orbit(task, T_cam0, angle), _crop(task))
+        p_edge, seen = TaskPolicy(task, True).estimate_object(pts[0, :, :3], pts[0, :, 3:])
+        p_median, _ = TaskPolicy(median_task, True).estimate_object(pts[0, :, :3], pts[0, :, 3:])
+        assert bool(seen) and abs(float(p_edge[0]) - T[0, 3]) < 0.003, (angle, p_edge, T[:3, 3])
+        assert float(p_median[0]) - T[0, 3] < -0.02  # what the median gave
+        assert float(p_edge[1]) == float(p_median[1])  # y still from the median
+
+
+def test_object_edge_accepts_only_signs():
+    from pydantic import ValidationError
+
+    from agrt.tasks.spec import PolicySpec
+
+    spec = load_task("book").policy.model_dump()
+    with pytest.raises(ValidationError, match="object_edge entries must be -1, 0 or 1"):
+        PolicySpec.model_validate({**spec, "object_edge": (2, 0)})
+
 def test_book_transit_holds_the_align_height_over_the_shelf_until_near_the_slot():
     """An object estimate 8 mm low over the shelf's books (the camera sees the book's top
     obliquely) must not lower the path: restarting each chunk from it sank the book to within

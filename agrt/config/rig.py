@@ -210,6 +210,15 @@ class RigConfig(StrictModel):
 
     _source: Path | None = PrivateAttr(default=None)
 
+    @model_validator(mode="after")
+    def _brake_inside_plan(self):
+        # The stop path is checked with less padding than the plan, never more: a larger brake
+        # padding would stop arms on paths the planner accepted (and was silently capped before).
+        if self.streamer.brake_padding_m > self.planner.collision_padding_m:
+            raise ValueError(f"streamer.brake_padding_m = {self.streamer.brake_padding_m} m must be <= "
+                             f"planner.collision_padding_m = {self.planner.collision_padding_m} m")
+        return self
+
     @property
     def arms(self) -> dict[str, ArmPlacement]:
         """Arm role -> placement; roles are the bus names ``manip`` and ``neck``."""

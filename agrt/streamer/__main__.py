@@ -27,8 +27,7 @@ def main(argv=None) -> int:
         rig = load_rig(a.rig)
         kin = build_arms(rig)
         scene = build_scene(rig, kin)
-        guard_scene = build_scene(rig, kin, padding_m=min(rig.streamer.brake_padding_m,
-                                                          rig.planner.collision_padding_m))
+        guard_scene = build_scene(rig, kin, padding_m=rig.streamer.brake_padding_m)  # <= planner's
     except AgrtError as e:
         print(f"streamer: {e}", file=sys.stderr)
         return 2

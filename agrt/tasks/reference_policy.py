@@ -4,7 +4,8 @@ cloud (world frame, rgb in [0, 1]) and output what a trained policy would (DESIG
 Per call (the only state is the target's last clear view, kept for the episode: a policy file
 is loaded once per episode):
 - the carried object: points of its colour (chromaticity within 0.08, brightness > 0.15); its
-  centre = the median xy of its top face, ``top - h/2`` in z (the camera looks down at it);
+  centre = the median xy of its top face (or, per axis with ``object_edge``, the face's near
+  edge + half the object's size), ``top - h/2`` in z (the camera looks down at it);
 - the target: points of the target colour inside the task's z band (a slot's back-wall patch,
   a toaster slot's lining, the cup); when at least ``target_min_points`` are seen while the
   object cannot hide it, target = (x, y, target_z) + offset is remembered; before any such
@@ -77,6 +78,8 @@ class TaskPolicy(nn.Module):
         self.target_top = float(p.target_top_m)
         self.register_buffer("descend_box", torch.tensor(p.descend_box_m, dtype=torch.float32))
         self.hold_align = bool(p.hold_align_height)
+        self.register_buffer("object_edge", torch.tensor(p.object_edge, dtype=torch.float32))
+        self.register_buffer("half_xy", torch.tensor(o.size_m[:2], dtype=torch.float32) / 2)
         self.half_h = float(o.size_m[2]) / 2
         self.tilt = float(p.tilt_rad)
         self.step_m = float(p.speed_m_s) * dt_s
@@ -97,7 +100,8 @@ class TaskPolicy(nn.Module):
     def estimate_object(self, xyz: torch.Tensor, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(object centre (3,) world, seen): top = 98th percentile of the object's z, xy = the
         median of its top-face points (robust to stereo outliers and to the side faces the
-        camera also sees); unseen: the mean of the 16 highest points."""
+        camera also sees), or per axis with ``object_edge`` the near edge of those points + half
+        the object's size; unseen: the mean of the 16 highest points."""
         m = self._mask(rgb, self.obj_chroma)
         z_obj = xyz[:, 2][m]
         k = min(16, int(xyz.shape[0]))
@@ -106,7 +110,10 @@ class TaskPolicy(nn.Module):
             return fallback, torch.tensor(False)
         z_top = torch.quantile(z_obj, 0.98)
         top = m & (xyz[:, 2] > z_top - self.top_face)
-        xy = xyz[top][:, :2].median(dim=0).values
+        top_xy = xyz[top][:, :2]  # (K, 2)
+        xy = top_xy.median(dim=0).values
+        lo, hi = torch.quantile(top_xy, 0.05, dim=0), torch.quantile(top_xy, 0.95, dim=0)
+        xy = torch.where(self.object_edge < 0, lo + self.half_xy, torch.where(self.object_edge > 0, hi - self.half_xy, xy))
         return torch.stack([xy[0], xy[1], z_top - self.half_h]), torch.tensor(True)
 
     def estimate_target(self, xyz: torch.Tensor, rgb: torch.Tensor,

@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from agrt.config.load import REPO_ROOT, Pose, StrictModel, load_yaml_model
 from agrt.config.rig import PregraspConfig
@@ -103,6 +103,19 @@ class PolicySpec(StrictModel):
     # L: the object estimate reads up to ~1 cm low, and a path restarted from it each chunk
     # sinks towards what it passes over (the shelf's books)
     hold_align_height: bool = False
+    # Per world axis (x, y) of the carried object's centre: 0 = the median of its top-face
+    # points; -1 / +1 = its low / high edge there (5th / 95th percentile) + / - half the object's
+    # size. For an object carried upright without yaw that the camera sees from that side: the
+    # near edge is sharp, while the far part of the top is sparse and smeared by stereo (the
+    # book seen from the shelf's front: median 6-7 cm short, near edge within 3 mm).
+    object_edge: tuple[int, int] = (0, 0)
+
+    @field_validator("object_edge")
+    @classmethod
+    def _edge_sign(cls, v):
+        if any(e not in (-1, 0, 1) for e in v):
+            raise ValueError(f"object_edge entries must be -1, 0 or 1, got {v}")
+        return v
     # Head search: orbit about an axis through a point radius_m ahead of the camera (head
     # frame), at rate_rad_s, while the target is unseen.
     orbit_axis_head: Vec3 = (0.0, 1.0, 0.0)

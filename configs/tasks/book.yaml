@@ -51,6 +51,7 @@ policy:
   target_from_points_m: [-0.106, 0.0, 0.0]
   descend_box_m: [0.08, 0.02]
   hold_align_height: true
+  object_edge: [-1, 0]  # seen from the shelf's front (-x): its near edge is sharp (see the spec)
   target_width_m: 0.05
   target_x_quantile: 0.8
   target_z_m: 0.12
