@@ -15,7 +15,6 @@ from agrt.runtime.assemble import build_arms, build_scene
 from agrt.streamer.plan import JointPlan
 from agrt.streamer.process import BRAKE_MARGIN, Streamer, stopping_point
 
-DURATION_S = 0.5  # home -> goal: fast enough that the stopping point runs ~5 mm past the goal
 
 
 def test_stopping_point_is_the_braking_travel_along_the_motion():
@@ -76,55 +75,64 @@ def test_a_fast_arm_heading_into_the_table_stops_before_touching_it(bus_cfg, bra
 
 
 
-def _shoulder_move_to_clearance(home, bare, clearance_m: float, q_hit):
-    """The shoulder-only move from home (towards ``q_hit``) whose end leaves ``clearance_m``
-    between the bare shapes (bisection on the exact fcl distance)."""
-    lo, hi = 0.0, 1.0  # fraction of the way to q_hit: clear at lo, in contact at hi
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        q = home["manip"] + mid * (q_hit - home["manip"])
-        lo, hi = (mid, hi) if bare.min_distance({**home, "manip": q}) > clearance_m else (lo, mid)
-    return home["manip"] + lo * (q_hit - home["manip"])
 
-
-def _run_plan(rig, kin, scene, guard, home, q_goal, duration_s: float, bare):
-    """Stream home -> q_goal through a real Streamer for 3 s; (streamer, bare clearance min)."""
+def _ticks_until_stopped(rig, kin, scene, guard, home, q_goal, bare, n_ticks=1500):
+    """Stream the shoulder move into the table (simulated ticks); (streamer, tick of the stop or
+    None, ticks with contact)."""
     with Bus(rig.bus, "streamer") as bus:
         s = Streamer(rig, bus, kin, scene, guard_scene=guard)
         for r, q in home.items():
             s.trackers[r].reset(q)
-        t0, dt = 10_000_000_000, int(s.dt_s * 1e9)
-        s.trackers["manip"].set_plan(JointPlan(np.array([t0 + 10 * dt, t0 + 10 * dt + int(duration_s * 1e9)]),
+        t0 = t = 10_000_000_000
+        dt = int(s.dt_s * 1e9)
+        s.trackers["manip"].set_plan(JointPlan(np.array([t0 + 10 * dt, t0 + 200 * dt]),
                                                np.stack([home["manip"], q_goal])), t0)
-        t, d_min = t0, np.inf
-        for k in range(1500):
+        stop_tick, touched = None, []
+        for _ in range(n_ticks):
             t += dt
             s._setpoints(t)
             s.ticks += 1
-            if k % 10 == 0:
-                d_min = min(d_min, bare.min_distance({r: tr.state[0] for r, tr in s.trackers.items()}))
-    return s, d_min
+            if s.stopped is not None and stop_tick is None:
+                stop_tick = s.ticks
+            if bare.check({r: tr.state[0] for r, tr in s.trackers.items()}):
+                touched.append(s.ticks)
+    return s, stop_tick, touched
 
 
-def test_the_brake_padding_lets_a_stop_end_closer_than_the_plan_padding(bus_cfg):
-    """A plan that ends 2.1 cm above the table (setpoints: 1 cm padding per shape, 2 cm
-    clearance) brakes with its stopping point past the goal, about 1.5 cm above the table. The
-    planner's 1 cm as brake padding stops that arm mid-move (a UR5 sliding a book into its slot
-    was stopped so); the deployed 5 mm (1 cm clearance) lets it finish, and it never touches."""
+def test_the_brake_padding_lets_through_a_stop_that_the_plan_padding_would_refuse(bus_cfg):
+    """The same fast shoulder move into the table under both brake paddings. The planner's 1 cm
+    (stop path 2 cm clear) stops it first; at that tick the 5 mm guard lets the stream go on,
+    because that stop path ends between 1 and 2 cm from the table (a UR5 sliding a book into
+    its slot was stopped like this in 5 of 20 episodes). It stops a few ticks later, still
+    short of contact, and neither run touches the table."""
     rig = load_rig(None, manipulator="ur5").model_copy(update={"bus": bus_cfg})
     kin = build_arms(rig)
     scene, bare = build_scene(rig, kin), build_scene(rig, kin, padding_m=0.0)
+    relaxed = build_scene(rig, kin, padding_m=0.005)
     home, q_hit = _toward_the_table(rig, kin, scene)
-    q_goal = _shoulder_move_to_clearance(home, bare, 0.021, q_hit)
-    assert not scene.check({**home, "manip": q_goal})  # the setpoints themselves are allowed
-    strict, d_strict = _run_plan(rig, kin, scene, None, home, q_goal, DURATION_S, bare)
-    assert strict.stopped is not None and "before the arms could stop" in strict.stopped, strict.stopped
-    relaxed, d_relaxed = _run_plan(rig, kin, scene, build_scene(rig, kin, padding_m=0.005), home, q_goal,
-                                   DURATION_S, bare)
-    assert relaxed.stopped is None, relaxed.stopped
-    np.testing.assert_allclose(relaxed.trackers["manip"].state[0], q_goal, atol=1e-6)
-    assert min(d_strict, d_relaxed) > 0.0  # neither touched the table
-
+    q_goal = home["manip"] + 2.0 * (q_hit - home["manip"])
+    strict_s, strict_tick, strict_touch = _ticks_until_stopped(rig, kin, scene, None, home, q_goal, bare)
+    relaxed_s, relaxed_tick, relaxed_touch = _ticks_until_stopped(rig, kin, scene, relaxed, home, q_goal, bare)
+    assert strict_tick is not None and "before the arms could stop" in strict_s.stopped, strict_s.stopped
+    assert relaxed_tick is not None and "before the arms could stop" in relaxed_s.stopped, relaxed_s.stopped
+    assert relaxed_tick > strict_tick  # let through at the tick the 1 cm guard stopped
+    assert strict_touch == [] and relaxed_touch == []
+    # replay to the strict stop tick: its stop path is refused at 1 cm and accepted at 5 mm
+    with Bus(rig.bus, "streamer") as bus:
+        s = Streamer(rig, bus, kin, scene, guard_scene=relaxed)
+        for r, q in home.items():
+            s.trackers[r].reset(q)
+        t0 = t = 10_000_000_000
+        dt = int(s.dt_s * 1e9)
+        s.trackers["manip"].set_plan(JointPlan(np.array([t0 + 10 * dt, t0 + 200 * dt]),
+                                               np.stack([home["manip"], q_goal])), t0)
+        for _ in range(strict_tick):  # the state the 1 cm guard checked at its stop
+            t += dt
+            s._setpoints(t)
+            s.ticks += 1
+        at, _ = s._braking_paths({r: tr.state for r, tr in s.trackers.items()})
+        end = at(1.0)
+    assert scene.check(end) and not relaxed.check(end) and not bare.check(end)
 
 def test_a_brake_padding_above_the_plan_padding_is_a_config_error():
     rig = load_rig(None, manipulator="ur5")
