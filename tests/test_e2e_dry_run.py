@@ -57,6 +57,6 @@ def test_dry_run_episode(tmp_path, robot):
     assert e["neck_pos"].max() <= 0.002 and np.degrees(e["neck_rot"].max()) <= 1.0
     # Chunks that find the arm at rest: their first waypoint is reached late (limits), not missed.
     assert e["catch_up_pos"].max() <= 0.01
-    # A replanned chunk is joined within REPLAN_BLEND_S, lagging it meanwhile by at most
+    # A replanned chunk is joined within REPLAN_JOIN_S of its first step, lagging it meanwhile by at most
     # what successive observations changed the plan by (a few cm at most).
     assert e["blend_pos"].size == 0 or e["blend_pos"].max() <= 0.03

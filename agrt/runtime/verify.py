@@ -53,16 +53,18 @@ def reached_waypoints(report: dict, extra_stops_ns=()) -> list[tuple[dict, np.nd
 
 # A new chunk differs from the plan the arm is on (a new observation, ~0.3-0.5 s later, moves
 # the predicted trajectory by up to ~2 cm); the tracker blends onto it within the joint limits.
-# Its waypoints due this soon after it arrived are reported apart (planner step margin 0.2 s
-# plus one 0.1 s policy step), not counted as placement errors.
-REPLAN_BLEND_S = 0.3
+# Its first kept step and the next one (0.1 s later) are reported apart, not counted as
+# placement errors. The window starts at the first kept step, not at the send: kept steps lie
+# on the policy's 0.1 s grid from the observation, 0.19-0.29 s after the send, and a window of
+# 0.3 s from the send held only one of them in one CI run (6.8 mm at the second, 0.305 s).
+REPLAN_JOIN_S = 0.15
 
 
 def placement_errors(run_dir: Path, kin: dict, T_obj_ee: np.ndarray) -> dict[str, np.ndarray]:
     """Position (m) and rotation (rad) errors of the carried object (manip) and of the neck
     flange at reached waypoints. Returns arrays ``obj_pos``, ``obj_rot``, ``neck_pos``, ``neck_rot`` and
     ``catch_up_pos`` (first waypoints of chunks that found the arm at rest) and ``blend_pos``
-    (waypoints of a chunk that found the arm moving, due within REPLAN_BLEND_S of its arrival:
+    (waypoints of a chunk that found the arm moving, due within REPLAN_JOIN_S of its first step:
     the tracker joins a changed plan within the limits, lagging it meanwhile)."""
     from drivers.sim_log import load_sim_log
 
@@ -89,7 +91,7 @@ def placement_errors(run_dir: Path, kin: dict, T_obj_ee: np.ndarray) -> dict[str
             if len(t) == 0:
                 continue
         else:
-            blend = t < c["sent_ns"] + int(REPLAN_BLEND_S * 1e9)
+            blend = t < int(c["t_ns"][0]) + int(REPLAN_JOIN_S * 1e9)
             if np.any(blend):
                 Ts_b = pose9_to_T(np.asarray(c["obj_pose9"])[mask][blend])
                 for q, T in zip(_interp_q(logs[MANIP], t[blend]), Ts_b):
