@@ -118,21 +118,11 @@ def test_the_brake_padding_lets_through_a_stop_that_the_plan_padding_would_refus
     assert relaxed_tick > strict_tick  # let through at the tick the 1 cm guard stopped
     assert strict_touch == [] and relaxed_touch == []
     # replay to the strict stop tick: its stop path is refused at 1 cm and accepted at 5 mm
-    with Bus(rig.bus, "streamer") as bus:
-        s = Streamer(rig, bus, kin, scene, guard_scene=relaxed)
-        for r, q in home.items():
-            s.trackers[r].reset(q)
-        t0 = t = 10_000_000_000
-        dt = int(s.dt_s * 1e9)
-        s.trackers["manip"].set_plan(JointPlan(np.array([t0 + 10 * dt, t0 + 200 * dt]),
-                                               np.stack([home["manip"], q_goal])), t0)
-        for _ in range(strict_tick):  # the state the 1 cm guard checked at its stop
-            t += dt
-            s._setpoints(t)
-            s.ticks += 1
-        at, _ = s._braking_paths({r: tr.state for r, tr in s.trackers.items()})
-        end = at(1.0)
+    s, _, _ = _ticks_until_stopped(rig, kin, scene, relaxed, home, q_goal, bare, n_ticks=strict_tick)
+    at, _ = s._braking_paths({r: tr.state for r, tr in s.trackers.items()})  # the state the 1 cm guard checked
+    end = at(1.0)
     assert scene.check(end) and not relaxed.check(end) and not bare.check(end)
+
 
 def test_a_brake_padding_above_the_plan_padding_is_a_config_error():
     rig = load_rig(None, manipulator="ur5")
