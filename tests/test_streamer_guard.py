@@ -16,7 +16,6 @@ from agrt.streamer.plan import JointPlan
 from agrt.streamer.process import BRAKE_MARGIN, Streamer, stopping_point
 
 
-
 def test_stopping_point_is_the_braking_travel_along_the_motion():
     a, j = np.array([4.0, 8.0]), np.array([160.0, 320.0])
     q = np.array([0.1, -0.2])
@@ -45,37 +44,6 @@ def _toward_the_table(rig, kin, scene):
     raise AssertionError(f"no shoulder move of {k.config.name} reaches the table")
 
 
-@pytest.mark.parametrize("brake_padding_m", [None, 0.005])  # the planner's 1 cm, the deployed 5 mm
-def test_a_fast_arm_heading_into_the_table_stops_before_touching_it(bus_cfg, brake_padding_m):
-    rig = load_rig(None, manipulator="ur5").model_copy(update={"bus": bus_cfg})
-    kin = build_arms(rig)
-    scene, bare = build_scene(rig, kin), build_scene(rig, kin, padding_m=0.0)
-    guard = None if brake_padding_m is None else build_scene(rig, kin, padding_m=brake_padding_m)
-    home, q_hit = _toward_the_table(rig, kin, scene)
-    q_goal = home["manip"] + 2.0 * (q_hit - home["manip"])  # aimed well into the table
-    with Bus(rig.bus, "streamer") as bus:
-        s = Streamer(rig, bus, kin, scene, guard_scene=guard)
-        for r, q in home.items():
-            s.trackers[r].reset(q)
-        t0 = 10_000_000_000
-        dt = int(s.dt_s * 1e9)
-        s.trackers["manip"].set_plan(JointPlan(np.array([t0 + 10 * dt, t0 + 200 * dt]),
-                                               np.stack([home["manip"], q_goal])), t0)
-        touched, t = [], t0
-        for _ in range(1500):  # 3 s of ticks
-            t += dt
-            s._setpoints(t)
-            s.ticks += 1
-            q_now = {r: tr.state[0] for r, tr in s.trackers.items()}
-            if bare.check(q_now):
-                touched.append(s.ticks)
-    assert s.stopped is not None and "before the arms could stop" in s.stopped, s.stopped
-    assert not any(tr.is_moving for tr in s.trackers.values())
-    assert touched == [], f"the arm touched the table at ticks {touched[:3]}"
-
-
-
-
 def _ticks_until_stopped(rig, kin, scene, guard, home, q_goal, bare, n_ticks=1500):
     """Stream the shoulder move into the table (simulated ticks); (streamer, tick of the stop or
     None, ticks with contact)."""
@@ -97,6 +65,20 @@ def _ticks_until_stopped(rig, kin, scene, guard, home, q_goal, bare, n_ticks=150
             if bare.check({r: tr.state[0] for r, tr in s.trackers.items()}):
                 touched.append(s.ticks)
     return s, stop_tick, touched
+
+
+@pytest.mark.parametrize("brake_padding_m", [None, 0.005])  # the planner's 1 cm, the deployed 5 mm
+def test_a_fast_arm_heading_into_the_table_stops_before_touching_it(bus_cfg, brake_padding_m):
+    rig = load_rig(None, manipulator="ur5").model_copy(update={"bus": bus_cfg})
+    kin = build_arms(rig)
+    scene, bare = build_scene(rig, kin), build_scene(rig, kin, padding_m=0.0)
+    guard = None if brake_padding_m is None else build_scene(rig, kin, padding_m=brake_padding_m)
+    home, q_hit = _toward_the_table(rig, kin, scene)
+    q_goal = home["manip"] + 2.0 * (q_hit - home["manip"])  # aimed well into the table
+    s, _, touched = _ticks_until_stopped(rig, kin, scene, guard, home, q_goal, bare)  # 3 s of ticks
+    assert s.stopped is not None and "before the arms could stop" in s.stopped, s.stopped
+    assert not any(tr.is_moving for tr in s.trackers.values())
+    assert touched == [], f"the arm touched the table at ticks {touched[:3]}"
 
 
 def test_the_brake_padding_lets_through_a_stop_that_the_plan_padding_would_refuse(bus_cfg):

@@ -129,7 +129,6 @@ def test_pour_tilts_along_the_last_segment_only():
     assert abs(float(torch.atan2(at[0, 5], at[0, 4])) - task.policy.tilt_rad) < 1e-6
 
 
-
 @pytest.mark.parametrize("name", ["bread", "pour"])
 def test_once_at_the_safe_height_the_object_never_goes_back_to_the_approach_point(name):
     """Low height readings after the lift (the gripper hides the object's top) must not send the
@@ -143,7 +142,6 @@ def test_once_at_the_safe_height_the_object_never_goes_back_to_the_approach_poin
     pol.phase_start(A + torch.tensor([0.0, 0.0, 0.01]), F)  # at A
     _, wps = pol.phase_start(low, F)
     assert not torch.allclose(wps[0], A) and abs(float(wps[0][2] - (F[2] + pol.align_dz))) < 1e-6  # via L
-
 
 
 @pytest.mark.parametrize("seed", [0, 8])
@@ -173,6 +171,7 @@ def test_object_edge_accepts_only_signs():
     spec = load_task("book").policy.model_dump()
     with pytest.raises(ValidationError, match="object_edge entries must be -1, 0 or 1"):
         PolicySpec.model_validate({**spec, "object_edge": (2, 0)})
+
 
 def test_book_transit_holds_the_align_height_over_the_shelf_until_near_the_slot():
     """An object estimate 8 mm low over the shelf's books (the camera sees the book's top
