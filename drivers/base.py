@@ -253,6 +253,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         t_meas_ns = now_ns()
         meas = self._read()
         arrived = self._drain_setpoints()
+        tick = self.loop.catch_up()  # a stall in the read: sample at the tick that is due now
         t_sched_ns = self.loop.scheduled_wall_ns()
         with self._lock:
             if meas is not None:

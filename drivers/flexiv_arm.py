@@ -35,7 +35,7 @@ from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers.base import Command, DriverBase
-from drivers.servo import process_parser, robot_and_bus, run_process
+from drivers.servo import contract_params, process_parser, robot_and_bus, run_process
 from drivers.flexiv_rdk import RdkLink, check_supported, load_rdk
 from drivers.registry import register
 
@@ -264,7 +264,7 @@ def _parser() -> argparse.ArgumentParser:
 def build(args: argparse.Namespace) -> FlexivArmDriver:
     robot, bus = robot_and_bus(args)
     params = {"robot_sn": args.serial, "gripper_name": args.gripper_name,
-              "setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": args.rt_priority,
+              **contract_params(args), "realtime_priority": args.rt_priority,
               "stall_stop_s": args.stall_stop_s}
     return FlexivArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None})
 

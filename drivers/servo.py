@@ -125,6 +125,20 @@ class RateLoop:
         self._n += 1
         return self.tick
 
+    def catch_up(self) -> int:
+        """Skip the ticks missed since ``wait`` returned (a stall inside the tick: the process
+        preempted in a hardware read); the tick index is that of the latest deadline passed.
+        Without it, setpoints that arrived during the stall read as coming from the future
+        (measured: a fresh setpoint refused as 69 ms ahead of a UR driver's tick, which stopped
+        the arm). Counted in ``overruns``."""
+        if self._t0_ns is None:
+            return self.tick
+        missed = (time.monotonic_ns() - self._t0_ns) // self.period_ns - self.tick
+        if missed > 0:
+            self.tick += missed
+            self.overruns += missed
+        return self.tick
+
     def scheduled_wall_ns(self) -> int:
         """Scheduled time of the current tick in the bus time base (wall clock, ns)."""
         return self._t0_ns + self.tick * self.period_ns + (time.time_ns() - time.monotonic_ns())
@@ -197,7 +211,7 @@ class StopRamp:
 
 def process_parser(name: str, description: str):
     """Arguments every driver process takes (its own are added by the driver): --rig --arm
-    --robot --setpoint-timeout-s --auto-enable --exit-when-parent-dies --rig-id --base-port -v."""
+    --robot --setpoint-timeout-s --extrapolate-max-s --auto-enable --exit-when-parent-dies --rig-id --base-port -v."""
     import argparse
 
     ap = argparse.ArgumentParser(prog=f"python -m drivers.{name}", description=description)
@@ -205,12 +219,21 @@ def process_parser(name: str, description: str):
     ap.add_argument("--arm", required=True, choices=("manip", "neck"), help="arm role on the bus")
     ap.add_argument("--robot", help="robot name or YAML path instead of the rig's robot for this arm")
     ap.add_argument("--setpoint-timeout-s", type=float, help="watchdog timeout (default 0.1 s)")
+    ap.add_argument("--extrapolate-max-s", type=float,
+                    help="a setpoint is sampled at most this long after its t_ns (default: the robot file's, "
+                         "else 0.03 s)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
     ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
     ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
     ap.add_argument("-v", "--verbose", action="store_true")
     return ap
+
+
+def contract_params(args) -> dict[str, float]:
+    """The contract params given as flags of ``process_parser`` (the rest: robot file, defaults)."""
+    given = {"setpoint_timeout_s": args.setpoint_timeout_s, "extrapolate_max_s": args.extrapolate_max_s}
+    return {k: v for k, v in given.items() if v is not None}
 
 
 def robot_and_bus(args):

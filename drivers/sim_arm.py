@@ -29,7 +29,7 @@ from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers.base import DriverBase
-from drivers.servo import process_parser, robot_and_bus, run_process
+from drivers.servo import contract_params, process_parser, robot_and_bus, run_process
 from drivers.registry import register
 from drivers.sim_log import JsonlWriter
 
@@ -178,7 +178,7 @@ def build(args: argparse.Namespace) -> SimArmDriver:
     # No busy-spin before a tick by default: the simulated arm steps on the scheduled tick time,
     # so sleep jitter does not change what it does, and three spinning 500 Hz loops (two arms
     # and the streamer) took half a core of a 2-core machine from the camera and runtime.
-    params = {"setpoint_timeout_s": args.setpoint_timeout_s, "state_rate_hz": args.state_rate_hz,
+    params = {**contract_params(args), "state_rate_hz": args.state_rate_hz,
               "realtime_priority": rt, "spin_s": args.spin_s}
     return SimArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None},
                         log_path=args.log)

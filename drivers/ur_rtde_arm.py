@@ -33,7 +33,7 @@ from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers.base import Command, DriverBase
-from drivers.servo import process_parser, robot_and_bus, run_process
+from drivers.servo import contract_params, process_parser, robot_and_bus, run_process
 from drivers.registry import register
 from drivers.robotiq_socket import RobotiqSocket
 
@@ -324,7 +324,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def build(args: argparse.Namespace) -> URRtdeDriver:
     robot, bus = robot_and_bus(args)
-    params = {"host": args.host, "setpoint_timeout_s": args.setpoint_timeout_s,
+    params = {"host": args.host, **contract_params(args),
               "state_rate_hz": args.state_rate_hz, "realtime_priority": args.rt_priority,
               "stale_data_s": args.stale_data_s}
     return URRtdeDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None})

@@ -43,7 +43,7 @@ from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
 from drivers import damiao as dm
 from drivers.base import DriverBase
-from drivers.servo import process_parser, robot_and_bus, run_process
+from drivers.servo import contract_params, process_parser, robot_and_bus, run_process
 from drivers.damiao_chain import MotorChain
 from drivers.registry import register
 from drivers.sim_log import JsonlWriter
@@ -374,6 +374,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--channel", help="CAN channel (default can0; udp_multicast: group address)")
     ap.add_argument("--udp-port", type=int, help="udp_multicast port (simulated motors)")
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands (drivers.sim_log layout)")
+    ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--feedback-timeout-s", type=float,
                     help="a motor request unanswered this long latches a fault (default 0.05 s; the simulated "
                          "bus in another process on a loaded host needs ~0.25)")
@@ -385,7 +386,8 @@ def _parser() -> argparse.ArgumentParser:
 def build(args: argparse.Namespace) -> YamArmDriver:
     robot, bus = robot_and_bus(args)
     rt = args.rt_priority if args.rt_priority is not None else DEFAULT_RT_PRIORITY
-    params = {"setpoint_timeout_s": args.setpoint_timeout_s, "realtime_priority": rt, "interface": args.interface,
+    params = {**contract_params(args), "state_rate_hz": args.state_rate_hz,
+              "realtime_priority": rt, "interface": args.interface,
               "channel": args.channel, "udp_port": args.udp_port, "feedback_timeout_s": args.feedback_timeout_s}
     return YamArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None}, log_path=args.log)
 

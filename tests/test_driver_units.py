@@ -10,7 +10,7 @@ import pytest
 from agrt.config import load_robot
 from agrt.config.rig import BusConfig
 from agrt.errors import DriverError
-from drivers.base import DriverParams, StopRamp
+from drivers.base import DriverParams, RateLoop, StopRamp
 from drivers.registry import get_driver_class, register
 from drivers.sim_arm import SimArmDriver
 from drivers.sim_log import check_limits, load_sim_log
@@ -37,6 +37,20 @@ def test_params_are_validated_with_where_and_allowed():
         SimArmDriver(UR5, "manip", BUS, {"tracking": "magic"})
     p, rest = DriverParams.split({"setpoint_timeout_s": 0.2, "host": "x"}, "here")
     assert p.setpoint_timeout_s == 0.2 and rest == {"host": "x"}
+
+
+def test_stream_timing_flags_reach_the_driver_params_over_the_robot_file():
+    """``--setpoint-timeout-s`` / ``--extrapolate-max-s`` of every driver process: given, they
+    override the robot file (ur5: extrapolate_max_s 0.06); out of range, the build says which."""
+    from drivers import sim_arm, yam_arm
+
+    d = sim_arm.build(sim_arm._parser().parse_args(["--rig", "ur5_yam", "--arm", "manip"]))
+    assert (d.params.setpoint_timeout_s, d.params.extrapolate_max_s) == (0.1, 0.06)
+    argv = ["--rig", "ur5_yam", "--arm", "manip", "--setpoint-timeout-s", "0.3", "--extrapolate-max-s", "0.15"]
+    d = sim_arm.build(sim_arm._parser().parse_args(argv))
+    assert (d.params.setpoint_timeout_s, d.params.extrapolate_max_s) == (0.3, 0.15)
+    with pytest.raises(DriverError, match=r"'extrapolate_max_s' = 2.0 outside \[0.0, 1.0\]"):
+        yam_arm.build(yam_arm._parser().parse_args(["--rig", "ur5_yam", "--arm", "neck", "--extrapolate-max-s", "2"]))
 
 
 def test_stop_ramp_is_jerk_limited_and_synchronised():
@@ -106,6 +120,25 @@ def _sp(seq: int, t_s: float, q, dq, ddq, plan_id: int = 1):
     t_ns = int(t_s * 1e9)
     return Setpoint("manip", seq, t_ns, t_ns + 50_000_000, np.asarray(q, float), np.asarray(dq, float),
                     np.asarray(ddq, float), None, plan_id)
+
+
+def test_a_stall_inside_a_tick_skips_the_missed_ticks():
+    """The process preempted between the tick's deadline and its setpoint intake (measured in
+    the hardware-fakes test under load: 69 ms in a UR driver's read): ``catch_up`` moves the tick
+    to the deadline due now, so the setpoints that arrived meanwhile are not 'from the future'."""
+    import time
+
+    loop = RateLoop(500.0)
+    loop.wait()
+    assert loop.wait() == 1 and loop.catch_up() == 1 and loop.overruns == 0  # no stall: unchanged
+    time.sleep(0.03)
+    t_before_ns = time.time_ns()
+    tick = loop.catch_up()
+    t_sched_ns = loop.scheduled_wall_ns()
+    assert tick >= 15 and loop.overruns == tick - 1, (tick, loop.overruns)
+    # the scheduled time is the latest deadline passed: at most one 2 ms period before the call
+    assert t_before_ns - 2_100_000 < t_sched_ns <= time.time_ns(), (t_before_ns - t_sched_ns) / 1e6
+    assert loop.wait() == tick + 1  # and the grid goes on from there
 
 
 def test_a_late_setpoint_is_extrapolated_along_its_acceleration_ramp_up_to_a_max():
