@@ -110,6 +110,24 @@ class Bus:
 
         return self.subscribe_raw(key, cb)
 
+    def subscribe_polled(self, key: str, msg_cls, capacity: int = 64) -> Callable[[], list]:
+        """Samples of ``key`` kept in zenoh's ring buffer (the oldest dropped beyond ``capacity``)
+        until the returned ``poll()`` decodes and returns them, in order, on the caller's thread.
+        For realtime loops: no Python callback thread, which the OS may deschedule while it holds
+        the GIL, stands between the network and the loop. Bad messages are counted and skipped."""
+        sub = self._keep(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity)))
+
+        def poll() -> list:
+            out = []
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    out.append(msg_cls.decode(sample.payload.to_bytes()))
+                except DecodeError as e:
+                    self._count_decode_error(f"{key}: {e}")
+            return out
+
+        return poll
+
     def _count_decode_error(self, text: str) -> None:
         self.decode_errors += 1
         self.last_decode_error = text

@@ -95,11 +95,19 @@ class Streamer:
         b.subscribe(k.streamer_plan, JointPlanMsg, lambda m: self.inbox.append(("plan", m)))
         b.subscribe(k.streamer_command, StreamerCommand, lambda m: self.inbox.append(("cmd", m)))
         b.subscribe(k.estop, EStop, lambda m: self.inbox.append(("estop", m)))
+        # Driver states (500 + 250 Hz) are polled by the tick thread: decoded in zenoh callbacks,
+        # they held the GIL ~750 times a second on threads that a loaded machine deschedules,
+        # and the SCHED_FIFO tick waited for it (measured beside four CPU hogs: a 73 ms tick).
+        self._state_polls = [b.subscribe_polled(k.state(r), ArmState) for r in self.roles]
         for r in self.roles:
-            b.subscribe(k.state(r), ArmState, self._on_state)
             b.watch_alive(k.alive(r), lambda key, alive: None if alive else self.inbox.append(("lost", key)))
         b.watch_alive(k.runtime_alive, self._on_runtime_alive)
         b.alive_token(k.streamer_alive)
+
+    def _poll_states(self) -> None:
+        for poll in self._state_polls:
+            for st in poll():
+                self._on_state(st)
 
     def _on_state(self, st: ArmState) -> None:
         if st.arm not in self.trackers:
@@ -276,6 +284,7 @@ class Streamer:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and set(self.q_meas) != set(self.roles):
             time.sleep(0.01)
+            self._poll_states()
         missing = set(self.roles) - set(self.q_meas)
         if missing:
             raise AgrtError(f"streamer: no state from {sorted(missing)} within {timeout_s} s")
@@ -293,6 +302,7 @@ class Streamer:
             self.stats.add(late, self.clock.overruns - overruns)
             overruns = self.clock.overruns
             t_ns = now_ns()
+            self._poll_states()
             while self.inbox:
                 kind, m = self.inbox.popleft()
                 self._handle(kind, m, t_ns)
