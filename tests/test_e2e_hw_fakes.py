@@ -36,6 +36,15 @@ REPO = Path(__file__).resolve().parents[1]
 # latching a fault while the drivers sat disabled, so deploy's enable was refused.
 UR_FAKE_STALE_S = 1.0  # ur_rtde driver range: <= 1.0 s
 YAM_FAKE_FEEDBACK_S = 1.0
+# States at the dry run's 100 Hz (agrt.runtime.launcher.SIM_STATE_RATE_HZ), not the native
+# 500 / 250 Hz: each is decoded by the streamer, the runtime and the camera, and beside four CPU
+# hogs the runtime fell 190-560 ms behind the state stream (perception refused the frames).
+STATE_RATE_HZ = 100.0
+# Setpoints at 100 Hz (the drivers still servo at 500 / 250 Hz, sampling between them along the
+# jerk ramp). At 500 Hz, 1000 setpoints a second cross the zenoh threads of two driver processes
+# that run at normal priority; on a slow 2-core VM their delivery stalled 60-125 ms (clean-clone
+# CI: 2 of 7 runs stopped in the pre-grasp with the driver's stream expired or its watchdog).
+STREAM_RATE_HZ = 100.0
 DEPLOY_TIMEOUT_S = 120
 
 
@@ -124,7 +133,9 @@ def test_deploy_on_hardware_driver_fakes(tmp_path):
     # end in test_e2e_dry_run.
     rig_path = rig_copy(tmp_path, "ur5", free_base_port(), f"hwfake{os.getpid()}",
                         **{"drivers.connect_timeout_s": 30.0, "camera.max_frame_age_s": 1.5,
-                           "camera.kind": "sim_rgbd", "drivers.state_timeout_s": 1.0})
+                           "camera.kind": "sim_rgbd", "drivers.state_timeout_s": 1.0,
+                           "streamer.rate_hz": STREAM_RATE_HZ})
+    state_args = ["--state-rate-hz", str(STATE_RATE_HZ)]
     pol = policy_file(tmp_path)
     run = tmp_path / "run"
     run.mkdir()
@@ -135,9 +146,10 @@ def test_deploy_on_hardware_driver_fakes(tmp_path):
     try:
         bus_args = _start_damiao(kids, [float(x) for x in yam.q_home_rad] + [0.0])
         kids.start("ur_driver", ["drivers.ur_rtde_arm", "--rig", str(rig_path), "--arm", "manip", "--host", fake.host,
-                                 "--stale-data-s", str(UR_FAKE_STALE_S),
+                                 "--stale-data-s", str(UR_FAKE_STALE_S), *state_args,
                                  "--exit-when-parent-dies"])
         kids.start("yam_driver", ["drivers.yam_arm", "--rig", str(rig_path), "--arm", "neck", *bus_args,
+                                  *state_args,
                                   "--log", str(tmp_path / "neck.jsonl"), "--exit-when-parent-dies"])
         kids.start("camera", ["drivers.sim_camera", "--rig", str(rig_path), "--mode", "rgbd"])
         time.sleep(2.0)  # let the drivers finish importing before deploy's own start-up load
