@@ -127,6 +127,30 @@ def test_loopback_delivery_and_decode_errors_counted(bus_cfg):
         assert len(got) > n
 
 
+def test_polled_subscription_returns_samples_in_order_and_counts_bad_ones(bus_cfg):
+    """``subscribe_polled``: nothing is decoded until ``poll()``; then the good samples come back
+    in order on the caller's thread, garbage counted, and the ring keeps only the newest."""
+    with Bus(bus_cfg, "streamer") as a, Bus(bus_cfg, "manip") as b:
+        key = a.keys.state("manip")
+        poll = a.subscribe_polled(key, Setpoint, capacity=4)
+        pub = b.publisher(key, realtime=True)
+        deadline = time.time() + 5
+        while not poll() and time.time() < deadline:  # until the link is up
+            pub.put(_setpoint(seq=0).encode())
+            time.sleep(0.02)
+        for seq in range(1, 7):
+            pub.put(_setpoint(seq=seq).encode())
+        pub.put(b"not msgpack at all")
+        time.sleep(0.3)  # all seven delivered into the ring before the first poll
+        got: list = []
+        while (not got or got[-1].seq < 6 or a.decode_errors < 1) and time.time() < deadline + 5:
+            time.sleep(0.05)
+            got += poll()
+        assert got[-1].seq == 6 and [m.seq for m in got] == sorted(m.seq for m in got)
+        assert len(got) <= 4  # the ring dropped the oldest
+        assert a.decode_errors == 1 and "not valid msgpack" in a.last_decode_error
+
+
 def test_query_and_liveliness(bus_cfg):
     changes = []
     with Bus(bus_cfg, "neck") as a, Bus(bus_cfg, "runtime") as b:

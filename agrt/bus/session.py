@@ -101,12 +101,9 @@ class Bus:
         """Decode each sample as ``msg_cls``; bad messages are counted and skipped, never raised."""
 
         def cb(sample):
-            try:
-                msg = msg_cls.decode(sample.payload.to_bytes())
-            except DecodeError as e:
-                self._count_decode_error(f"{key}: {e}")
-                return
-            on_msg(msg)
+            msg = self._decode(key, msg_cls, sample)
+            if msg is not None:
+                on_msg(msg)
 
         return self.subscribe_raw(key, cb)
 
@@ -120,13 +117,20 @@ class Bus:
         def poll() -> list:
             out = []
             while (sample := sub.try_recv()) is not None:
-                try:
-                    out.append(msg_cls.decode(sample.payload.to_bytes()))
-                except DecodeError as e:
-                    self._count_decode_error(f"{key}: {e}")
+                msg = self._decode(key, msg_cls, sample)
+                if msg is not None:
+                    out.append(msg)
             return out
 
         return poll
+
+    def _decode(self, key: str, msg_cls, sample):
+        """``sample`` decoded as ``msg_cls``, or None (counted and logged) if it is malformed."""
+        try:
+            return msg_cls.decode(sample.payload.to_bytes())
+        except DecodeError as e:
+            self._count_decode_error(f"{key}: {e}")
+            return None
 
     def _count_decode_error(self, text: str) -> None:
         self.decode_errors += 1
