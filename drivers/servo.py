@@ -211,7 +211,8 @@ class StopRamp:
 
 def process_parser(name: str, description: str):
     """Arguments every driver process takes (its own are added by the driver): --rig --arm
-    --robot --setpoint-timeout-s --extrapolate-max-s --auto-enable --exit-when-parent-dies --rig-id --base-port -v."""
+    --robot --setpoint-timeout-s --extrapolate-max-s --state-rate-hz --auto-enable
+    --exit-when-parent-dies --rig-id --base-port -v (the contract params: ``contract_params``)."""
     import argparse
 
     ap = argparse.ArgumentParser(prog=f"python -m drivers.{name}", description=description)
@@ -222,6 +223,7 @@ def process_parser(name: str, description: str):
     ap.add_argument("--extrapolate-max-s", type=float,
                     help="a setpoint is sampled at most this long after its t_ns (default: the robot file's, "
                          "else 0.03 s)")
+    ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
     ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
@@ -232,7 +234,8 @@ def process_parser(name: str, description: str):
 
 def contract_params(args) -> dict[str, float]:
     """The contract params given as flags of ``process_parser`` (the rest: robot file, defaults)."""
-    given = {"setpoint_timeout_s": args.setpoint_timeout_s, "extrapolate_max_s": args.extrapolate_max_s}
+    given = {"setpoint_timeout_s": args.setpoint_timeout_s, "extrapolate_max_s": args.extrapolate_max_s,
+             "state_rate_hz": args.state_rate_hz}
     return {k: v for k, v in given.items() if v is not None}
 
 

@@ -161,7 +161,6 @@ class SimArmDriver(DriverBase):
 def _parser() -> argparse.ArgumentParser:
     ap = process_parser("sim_arm", __doc__.split("\n\n")[0])
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands and measured states")
-    ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--rt-priority", type=int,
                     help="SCHED_FIFO priority of the servo thread, 0: off (default: the robot file's "
                          f"driver.params.realtime_priority, else {DEFAULT_RT_PRIORITY}; falls back to normal "
@@ -178,8 +177,7 @@ def build(args: argparse.Namespace) -> SimArmDriver:
     # No busy-spin before a tick by default: the simulated arm steps on the scheduled tick time,
     # so sleep jitter does not change what it does, and three spinning 500 Hz loops (two arms
     # and the streamer) took half a core of a 2-core machine from the camera and runtime.
-    params = {**contract_params(args), "state_rate_hz": args.state_rate_hz,
-              "realtime_priority": rt, "spin_s": args.spin_s}
+    params = {**contract_params(args), "realtime_priority": rt, "spin_s": args.spin_s}
     return SimArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None},
                         log_path=args.log)
 

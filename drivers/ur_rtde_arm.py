@@ -314,7 +314,6 @@ class URRtdeDriver(DriverBase):
 def _parser() -> argparse.ArgumentParser:
     ap = process_parser("ur_rtde_arm", __doc__.split("\n\n")[0])
     ap.add_argument("--host", help="UR controller address (default: the robot file's driver.params.host)")
-    ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--stale-data-s", type=float,
                     help="RTDE data older than this latches a fault (default 0.05 s; the Python fake on a "
                          "loaded host needs ~0.3)")
@@ -325,7 +324,7 @@ def _parser() -> argparse.ArgumentParser:
 def build(args: argparse.Namespace) -> URRtdeDriver:
     robot, bus = robot_and_bus(args)
     params = {"host": args.host, **contract_params(args),
-              "state_rate_hz": args.state_rate_hz, "realtime_priority": args.rt_priority,
+              "realtime_priority": args.rt_priority,
               "stale_data_s": args.stale_data_s}
     return URRtdeDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None})
 

@@ -374,7 +374,6 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--channel", help="CAN channel (default can0; udp_multicast: group address)")
     ap.add_argument("--udp-port", type=int, help="udp_multicast port (simulated motors)")
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands (drivers.sim_log layout)")
-    ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--feedback-timeout-s", type=float,
                     help="a motor request unanswered this long latches a fault (default 0.05 s; the simulated "
                          "bus in another process on a loaded host needs ~0.25)")
@@ -386,8 +385,7 @@ def _parser() -> argparse.ArgumentParser:
 def build(args: argparse.Namespace) -> YamArmDriver:
     robot, bus = robot_and_bus(args)
     rt = args.rt_priority if args.rt_priority is not None else DEFAULT_RT_PRIORITY
-    params = {**contract_params(args), "state_rate_hz": args.state_rate_hz,
-              "realtime_priority": rt, "interface": args.interface,
+    params = {**contract_params(args), "realtime_priority": rt, "interface": args.interface,
               "channel": args.channel, "udp_port": args.udp_port, "feedback_timeout_s": args.feedback_timeout_s}
     return YamArmDriver(robot, args.arm, bus, {k: v for k, v in params.items() if v is not None}, log_path=args.log)
 

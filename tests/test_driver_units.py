@@ -40,8 +40,9 @@ def test_params_are_validated_with_where_and_allowed():
 
 
 def test_stream_timing_flags_reach_the_driver_params_over_the_robot_file():
-    """``--setpoint-timeout-s`` / ``--extrapolate-max-s`` of every driver process: given, they
-    override the robot file (ur5: extrapolate_max_s 0.06); out of range, the build says which."""
+    """``--setpoint-timeout-s`` / ``--extrapolate-max-s`` / ``--state-rate-hz`` of every driver
+    process: given, they override the robot file (ur5: extrapolate_max_s 0.06); out of range,
+    the build says which."""
     from drivers import sim_arm, yam_arm
 
     d = sim_arm.build(sim_arm._parser().parse_args(["--rig", "ur5_yam", "--arm", "manip"]))
@@ -49,6 +50,9 @@ def test_stream_timing_flags_reach_the_driver_params_over_the_robot_file():
     argv = ["--rig", "ur5_yam", "--arm", "manip", "--setpoint-timeout-s", "0.3", "--extrapolate-max-s", "0.15"]
     d = sim_arm.build(sim_arm._parser().parse_args(argv))
     assert (d.params.setpoint_timeout_s, d.params.extrapolate_max_s) == (0.3, 0.15)
+    neck = ["--rig", "ur5_yam", "--arm", "neck"]
+    assert yam_arm.build(yam_arm._parser().parse_args(neck)).params.state_rate_hz == 0.0  # native rate
+    assert yam_arm.build(yam_arm._parser().parse_args([*neck, "--state-rate-hz", "100"])).params.state_rate_hz == 100.0
     with pytest.raises(DriverError, match=r"'extrapolate_max_s' = 2.0 outside \[0.0, 1.0\]"):
         yam_arm.build(yam_arm._parser().parse_args(["--rig", "ur5_yam", "--arm", "neck", "--extrapolate-max-s", "2"]))
 
