@@ -13,11 +13,38 @@ from agrt.errors import AgrtError
 def _cmd_deploy(a) -> int:
     from agrt.runtime.deploy import deploy
 
+    from agrt.runtime.latency import parse_latency_ms
+
     return deploy(a.robot, a.policy, a.rig, a.dry_run, Path(a.run_dir) if a.run_dir else None, a.device,
-                  record_observations=a.record_observations)
+                  record_observations=a.record_observations, realtime=a.realtime,
+                  latency_model=a.latency_model, latency_ms=parse_latency_ms(a.latency_ms))
+
+
+def add_sim_time_args(p) -> None:
+    """The simulated-time flags of ``deploy --dry-run`` and ``eval``."""
+    p.add_argument("--realtime", action="store_true",
+                   help="dry run on the wall clock (the realtime rehearsal) instead of simulated time")
+    p.add_argument("--latency-model", choices=("fixed", "measured"),
+                   help="compute time charged to simulated time: fixed per-stage values (default, from the "
+                        "rig's sim.latency) or each stage's process CPU time")
+    p.add_argument("--latency-ms", help="fixed stage latencies overriding the rig, e.g. perception=30,policy=120,"
+                                        "planning=20")
 
 
 def _cmd_check(a) -> int:
+    if not (a.robot or a.host):
+        raise AgrtError("check: give --robot (configs), --host (this machine) or both")
+    if not a.robot and (a.rig or a.policy):
+        raise AgrtError("check: --rig and --policy need --robot")
+    code = 0
+    if a.host:
+        from agrt.runtime.hostcheck import check_host, format_report
+
+        report = check_host()
+        print(format_report(report))
+        code = 0 if report.ok else 1
+    if not a.robot:
+        return code
     from agrt.runtime.deploy import check_policy_against_rig
     from agrt.config import load_rig
     from agrt.runtime.assemble import build_arms, build_scene
@@ -39,7 +66,7 @@ def _cmd_check(a) -> int:
         m = p.metadata
         print(f"policy {m.name}: ok (T={m.horizon}, dt={m.dt_s} s, max_points={m.observation.max_points}, "
               f"warm-up {p.last_inference_ms:.1f} ms)")
-    return 0
+    return code
 
 
 def _cmd_calibrate(a) -> int:
@@ -56,14 +83,21 @@ def main(argv=None) -> int:
     d.add_argument("--robot", required=True, help="manipulator: ur5 | flexiv_rizon4")
     d.add_argument("--policy", required=True, help="policy file (.pt TorchScript or .pt2 torch.export)")
     d.add_argument("--rig", help="rig file (default configs/rigs/<robot>_yam.yaml)")
-    d.add_argument("--dry-run", action="store_true", help="start simulated arms and camera instead of hardware")
+    d.add_argument("--dry-run", action="store_true",
+                   help="start simulated arms and camera instead of hardware (on simulated time unless --realtime)")
     d.add_argument("--run-dir", help="where logs and the report go (default runs/<time>-<robot>)")
     d.add_argument("--device", default="auto", help="policy device: auto | cpu | cuda | cuda:N")
     d.add_argument("--record-observations", action="store_true",
                    help="keep every policy input/output under <run-dir>/observations (npz)")
+    add_sim_time_args(d)
     d.set_defaults(func=_cmd_deploy)
-    c = sub.add_parser("check", help="validate configs (and a policy) without moving anything")
-    c.add_argument("--robot", required=True)
+    c = sub.add_parser("check", help="validate configs (and a policy), or this host (--host), without moving anything",
+                       epilog="exit status: 0 ok (warnings allowed), 1 a --host check failed, "
+                              "2 a config or policy error")
+    c.add_argument("--robot", help="manipulator whose rig to check: ur5 | flexiv_rizon4 (required unless --host)")
+    c.add_argument("--host", action="store_true",
+                   help="check this machine for the 500 Hz realtime path: cores, load, SCHED_FIFO, clock source, "
+                        "CPU governor, timer jitter (exit 1 if any check fails)")
     c.add_argument("--rig")
     c.add_argument("--policy")
     c.add_argument("--device", default="auto")
