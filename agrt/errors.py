@@ -53,3 +53,13 @@ class SafetyStop(AgrtError):
 
 class PerceptionError(AgrtError):
     """A frame could not be turned into a world point cloud."""
+
+
+class ClockError(AgrtError):
+    """The simulated clock cannot go on: a participant died, stopped acknowledging, or a
+    message it waits for never came. The message names the participant, step and key."""
+
+
+class ClockEnded(ClockError):
+    """The clock authority ended the simulation (every participant that ends the run has
+    left); a stepping loop that gets it finishes quietly."""

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import signal
 import threading
-import time
+
+from agrt import timing
 
 POLL_S = 0.01
 
@@ -26,7 +27,7 @@ def set_on_signals(event: threading.Event, signals=(signal.SIGTERM, signal.SIGIN
 
     def relay() -> None:
         while not hit[0] and not event.is_set():
-            time.sleep(POLL_S)
+            timing.wall_sleep_s(POLL_S)  # real time on any clock: a signal must reach the Event
         event.set()
 
     threading.Thread(target=relay, name="signal-relay", daemon=True).start()

@@ -32,7 +32,6 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-import time
 from abc import ABC, abstractmethod
 from dataclasses import fields
 from typing import Any, ClassVar
@@ -41,11 +40,12 @@ import numpy as np
 import zenoh
 
 from agrt.bus.messages import ARM_MODES, DriverInfo, EStop, Setpoint
+from agrt import timing
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
-from agrt.errors import DriverError
+from agrt.errors import ClockEnded, ClockError, DriverError
 from drivers.control import ControlMixin
 from drivers.servo import Command, DriverParams, RateLoop, StopRamp, serve  # noqa: F401  (re-exported)
 from drivers.tracking import EVENT_HOLD_S, MAX_CATCHUP_TICKS, MAX_EVENTS, TrackingMixin  # noqa: F401
@@ -85,6 +85,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         rate = self.params.state_rate_hz or robot.native_rate_hz
         self._state_every = max(1, int(round(robot.native_rate_hz / rate)))
         self._lock = threading.Lock()
+        self._state_cv = threading.Condition()
         self._init_state()
         self.bus: Bus | None = None
         self.stopped = threading.Event()  # set when the loop has ended (shutdown or close)
@@ -92,7 +93,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         self._ctl_q: queue.Queue = queue.Queue()
         self.crashed: str | None = None  # why the loop died, if it did
         self._threads: list[threading.Thread] = []
-        self._control_qbl = self._sp_sub = None
+        self._control_qbl = None
         self._closed = False
 
     def _init_state(self) -> None:
@@ -180,8 +181,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         self._state_pub = bus.publisher(k.state(self.arm), realtime=True)
         # Setpoints wait in zenoh's own ring buffer and are drained by the loop thread: no Python
         # callback thread (which the OS may deschedule while it holds the GIL) on the RT path.
-        ring = zenoh.handlers.RingChannel(SETPOINT_RING)
-        self._sp_sub = bus.session.declare_subscriber(k.setpoint(self.arm), ring)
+        self._next_setpoint = bus.poll_raw(k.setpoint(self.arm), SETPOINT_RING)
         bus.subscribe(k.estop, EStop, self._on_estop)
         info = self.info().encode()
         bus.queryable(k.info(self.arm), lambda _payload: info)
@@ -191,9 +191,8 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
             t = threading.Thread(target=target, name=f"{self.arm}-{name}", daemon=True)
             t.start()
             self._threads.append(t)
-        deadline = time.monotonic() + 2.0
-        while self._state_seq == 0 and time.monotonic() < deadline and not self.stopped.is_set():
-            time.sleep(0.001)
+        with self._state_cv:  # the loop thread notifies after its first state
+            timing.current().wait_for(self._state_cv, lambda: self._state_seq > 0 or self.stopped.is_set(), 2.0)
         bus.alive_token(k.alive(self.arm))
         log.info("driver %s (%s, %s) up: %.0f Hz, %s", self.arm, self.kind, self.robot.name,
                  self.robot.native_rate_hz, self.loop.realtime)
@@ -222,10 +221,9 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
             try:
                 self.hw_close()
             finally:
-                for ent in (self._control_qbl, self._sp_sub):
-                    if ent is not None:
-                        ent.undeclare()
-                self._control_qbl = self._sp_sub = None
+                if self._control_qbl is not None:
+                    self._control_qbl.undeclare()
+                self._control_qbl = None
                 if self.bus is not None:
                     self.bus.close()
 
@@ -241,6 +239,10 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
                 self._tick(tick)
                 if self._shutdown.is_set() and not self._moving():
                     return
+        except ClockEnded:  # simulated time is over: nothing moves any more
+            log.info("driver %s: %s", self.arm, "the simulation ended")
+        except ClockError as e:
+            self.crashed = f"simulated clock stopped: {e}"
         except Exception as e:  # a bug here must stop the arm, visibly
             log.exception("driver %s loop crashed", self.arm)
             self.crashed = f"driver loop crashed: {type(e).__name__}: {e}"
@@ -254,7 +256,7 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
         meas = self._read()
         arrived = self._drain_setpoints()
         tick = self.loop.catch_up()  # a stall in the read: sample at the tick that is due now
-        t_sched_ns = self.loop.scheduled_wall_ns()
+        t_sched_ns = self.loop.scheduled_ns()
         with self._lock:
             if meas is not None:
                 self._meas = meas
@@ -269,6 +271,9 @@ class DriverBase(ControlMixin, TrackingMixin, ABC):
             self._write(cmd)
         if state is not None:
             self._state_pub.put(state.encode())
+            if state.seq == 1:
+                with self._state_cv:
+                    self._state_cv.notify_all()
 
     # ------------------------------------------------------------------ hardware calls
     def _read_checked(self) -> tuple:

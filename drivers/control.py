@@ -13,6 +13,7 @@ import logging
 
 import numpy as np
 
+from agrt import timing
 from agrt.bus.messages import ControlReply, ControlRequest, EStop
 from agrt.errors import DecodeError
 from drivers.servo import Command
@@ -44,7 +45,9 @@ class ControlMixin:
                 return
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                query.reply(query.key_expr, self.handle_control(payload))
+                with timing.current().exclusive():  # between simulation steps on simulated time
+                    reply = self.handle_control(payload)
+                query.reply(query.key_expr, reply)
             except Exception:  # a closed session or a handler bug: the caller times out
                 log.exception("driver %s: control reply failed", self.arm)
             finally:

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import can
 
+from agrt import timing
 from agrt.errors import DriverError
 from drivers import damiao as dm
 
@@ -88,7 +88,7 @@ class MotorChain:
         msg = can.Message(arbitration_id=self.chain[i].can_id + dm.MIT_OFFSET, data=data, is_extended_id=False)
         with self._lock:  # before sending: the answer may arrive before send() returns
             if self._t_unanswered[i] is None:
-                self._t_unanswered[i] = time.monotonic()
+                self._t_unanswered[i] = timing.wall_monotonic_s()
         with self._tx_lock:
             self._bus.send(msg, timeout=0.01)
             self.frames_tx += 1
@@ -103,19 +103,19 @@ class MotorChain:
                  resend_s: float = 0.02) -> list[int]:
         """Wait until each motor in ``idx`` sent feedback after ``after_s`` satisfying ``ok``;
         ``resend(missing)`` every ``resend_s``. Returns the indices still not satisfied."""
-        deadline = time.monotonic() + timeout_s
-        t_resend = time.monotonic() + resend_s
+        deadline = timing.wall_monotonic_s() + timeout_s
+        t_resend = timing.wall_monotonic_s() + resend_s
         while True:
             with self._lock:
                 missing = [i for i in idx if not (self._fb[i] is not None and self._t_rx[i] > after_s
                                                   and ok(i, self._fb[i]))]
-            now = time.monotonic()
+            now = timing.wall_monotonic_s()
             if not missing or now > deadline:
                 return missing
             if resend is not None and now > t_resend:
                 resend(missing)
                 t_resend = now + resend_s
-            time.sleep(0.001)
+            timing.wall_sleep_s(0.001)
 
     def _rx_loop(self) -> None:
         while not self._stop.is_set():
@@ -133,7 +133,7 @@ class MotorChain:
                 continue  # other traffic (own frames on udp_multicast, other devices)
             # Bin centres: the unbiased reading of the firmware's truncated fixed point.
             fb = dm.feedback_bin_centre(dm.unpack_feedback(bytes(msg.data), self.types[i]), self.types[i])
-            t = time.monotonic()
+            t = timing.wall_monotonic_s()
             with self._lock:
                 self._fb[i], self._t_rx[i], self._t_unanswered[i] = fb, t, None
                 self.frames_rx += 1

@@ -26,11 +26,11 @@ import argparse
 import logging
 import sys
 import threading
-import time
 from typing import Any
 
 import numpy as np
 
+from agrt import timing
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
@@ -74,10 +74,10 @@ class FlexivArmDriver(DriverBase):
         self._link: RdkLink | None = None
         self._streaming = False  # robot enabled by us, in NRT_JOINT_POSITION, not stopped since
         self._want_enabled = False
-        self._last_send = (time.monotonic(), False)  # (monotonic s, target velocity non-zero)
+        self._last_send = (timing.wall_monotonic_s(), False)  # (monotonic s, target velocity non-zero)
         self._grip_sent: float | None = None
         self._grip_range = (0.0, robot.gripper.open_width_m)
-        self._stamp: tuple[tuple | None, float] = (None, time.monotonic())
+        self._stamp: tuple[tuple | None, float] = (None, timing.wall_monotonic_s())
         self._wd_stop = threading.Event()
         self._wd_thread: threading.Thread | None = None
 
@@ -103,7 +103,7 @@ class FlexivArmDriver(DriverBase):
 
     def hw_read(self):
         q, dq, tau, stamp = self._link.states()
-        now = time.monotonic()
+        now = timing.wall_monotonic_s()
         if stamp != self._stamp[0]:
             self._stamp = (stamp, now)
         reason = self._hw_fault_reason()
@@ -127,7 +127,7 @@ class FlexivArmDriver(DriverBase):
                 self._streaming = False
                 self.report_fault(reason)
             raise
-        self._last_send = (time.monotonic(), bool(np.any(dq_rad_s)))
+        self._last_send = (timing.wall_monotonic_s(), bool(np.any(dq_rad_s)))
         if gripper_m is not None and (self._grip_sent is None or abs(gripper_m - self._grip_sent) > 1e-4):
             width = float(np.clip(gripper_m, *self._grip_range))
             self._link.gripper_move(width, self.robot.gripper.max_speed_m_s, self.hw_params["gripper_force_n"])
@@ -140,16 +140,16 @@ class FlexivArmDriver(DriverBase):
         except RuntimeError as e:
             raise DriverError(f"Enable on robot '{self.serial}' failed: {e} (status {link.status_name()})") from None
         timeout_s = float(self.hw_params["enable_timeout_s"])
-        deadline = time.monotonic() + timeout_s
+        deadline = timing.wall_monotonic_s() + timeout_s
         while not r.operational():
-            if time.monotonic() > deadline:
+            if timing.wall_monotonic_s() > deadline:
                 raise DriverError(f"robot '{self.serial}' not operational {timeout_s:.1f} s after Enable (status "
                                   f"{link.status_name()}); it needs the e-stop released, no fault, brakes "
                                   "released and Auto (Remote) mode")
-            time.sleep(0.01)
+            timing.wall_sleep_s(0.01)
         r.SwitchMode(link.NRT_JOINT_POSITION)
         self._grip_sent = None
-        self._last_send = (time.monotonic(), False)
+        self._last_send = (timing.wall_monotonic_s(), False)
         self._streaming = self._want_enabled = True
 
     def hw_disable(self) -> None:
@@ -166,7 +166,7 @@ class FlexivArmDriver(DriverBase):
                 raise DriverError(f"fault on robot '{self.serial}' not cleared within {t} s (status "
                                   f"{link.status_name()}); a critical fault may need a restart of the robot")
             log.info("flexiv driver '%s': robot fault cleared", self.arm)
-        self._stamp = (None, time.monotonic())
+        self._stamp = (None, timing.wall_monotonic_s())
         if self._want_enabled and not (self._streaming and r.operational() and r.mode() == link.NRT_JOINT_POSITION):
             self._streaming = False
             self.hw_enable()
@@ -234,7 +234,7 @@ class FlexivArmDriver(DriverBase):
     def _stall_watch(self) -> None:
         while not self._wd_stop.wait(0.01):
             t_sent, moving = self._last_send
-            age_s = time.monotonic() - t_sent
+            age_s = timing.wall_monotonic_s() - t_sent
             if self._streaming and moving and age_s > self.hw_params["stall_stop_s"]:
                 self._streaming = False
                 self.report_fault(f"no command reached robot '{self.serial}' for {age_s * 1e3:.0f} ms while it "

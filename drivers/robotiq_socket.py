@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 
+from agrt import timing
 from agrt.errors import DriverError
 
 STROKE_M = 0.085
@@ -85,11 +85,11 @@ class RobotiqSocket:
         """Activate (the fingers may move: call only when motion is allowed), then enable GTO."""
         if self.get("STA") != 3:
             self.set(ACT=1)
-            deadline = time.monotonic() + timeout_s
+            deadline = timing.wall_monotonic_s() + timeout_s
             while self.get("STA") != 3:
-                if time.monotonic() > deadline:
+                if timing.wall_monotonic_s() > deadline:
                     raise DriverError(f"{self.where}: not activated (STA 3) within {timeout_s} s")
-                time.sleep(0.01)
+                timing.wall_sleep_s(0.01)
         self.set(SPE=self.speed, FOR=self.force, GTO=1)
 
     # ------------------------------------------------------------------ worker

@@ -1,8 +1,8 @@
 """The servo loop's building blocks (DESIGN §5): contract parameters, the per-tick command,
 the fixed-rate loop, the jerk-limited stop ramp, and ``serve`` for a driver process.
 
-``RateLoop`` sleeps then spins to absolute monotonic deadlines (SCHED_FIFO when asked and
-permitted); ``StopRamp`` decelerates within the acceleration and jerk limits and rests.
+``RateLoop`` (:mod:`agrt.timing.rate`, shared with the streamer) ticks on the installed clock's
+deadlines (sleep-then-spin and SCHED_FIFO on the wall clock); ``StopRamp`` decelerates within the acceleration and jerk limits and rests.
 :class:`drivers.base.DriverBase` ties them to the hardware hooks; all names here are also
 importable from ``drivers.base``.
 """
@@ -14,14 +14,15 @@ import os
 import signal
 import sys
 import threading
-import time
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import ruckig
 
+from agrt import timing
 from agrt.signals import set_on_signals
+from agrt.timing.rate import RateLoop  # noqa: F401  (re-exported)
 from agrt.errors import DriverError
 
 if TYPE_CHECKING:
@@ -76,81 +77,6 @@ class Command:
     tick: int = 0  # index on the loop's schedule
     t_ns: int = 0  # scheduled time of the tick (bus time base)
     t_setpoint_ns: int = 0  # t_ns of the setpoint sampled (t_ns - t_setpoint_ns: extrapolated); 0 if none
-
-
-class RateLoop:
-    """Fixed-rate ticks on absolute monotonic deadlines: ``time.sleep`` to ``spin_s`` before each
-    deadline, then busy-wait (facts/apis.md §5). A tick more than one period late skips the
-    missed ticks (counted in ``overruns``); tick indices stay on the original grid."""
-
-    def __init__(self, rate_hz: float, spin_s: float = 1.5e-4, rt_priority: int = 0, n_stats: int = 8192):
-        self.period_ns = int(round(1e9 / rate_hz))
-        self.spin_ns = int(spin_s * 1e9)
-        self.rt_priority = rt_priority
-        self.tick = -1
-        self.overruns = 0
-        self.realtime = "SCHED_OTHER (not requested)"
-        self._t0_ns: int | None = None
-        self._late_ns = np.zeros(n_stats, dtype=np.int64)  # ring of tick lateness
-        self._n = 0
-
-    def enter_realtime(self) -> str:
-        """Ask for SCHED_FIFO for the calling thread; fall back to normal scheduling."""
-        if self.rt_priority > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-                self.realtime = f"SCHED_FIFO {self.rt_priority}"
-            except (OSError, AttributeError) as e:
-                self.realtime = f"SCHED_OTHER (SCHED_FIFO {self.rt_priority} refused: {e})"
-        return self.realtime
-
-    def wait(self) -> int:
-        """Block until the next deadline; return the tick index."""
-        now = time.monotonic_ns()
-        if self._t0_ns is None:
-            self._t0_ns, self.tick = now, 0
-            return 0
-        self.tick += 1
-        deadline = self._t0_ns + self.tick * self.period_ns
-        if now > deadline + self.period_ns:
-            missed = (now - deadline) // self.period_ns
-            self.tick += missed
-            self.overruns += missed
-            deadline += missed * self.period_ns
-        if deadline - self.spin_ns > now:
-            time.sleep((deadline - self.spin_ns - now) / 1e9)
-        while (now := time.monotonic_ns()) < deadline:
-            pass
-        self._late_ns[self._n % len(self._late_ns)] = now - deadline
-        self._n += 1
-        return self.tick
-
-    def catch_up(self) -> int:
-        """Skip the ticks missed since ``wait`` returned (a stall inside the tick: the process
-        preempted in a hardware read); the tick index is that of the latest deadline passed.
-        Without it, setpoints that arrived during the stall read as coming from the future
-        (measured: a fresh setpoint refused as 69 ms ahead of a UR driver's tick, which stopped
-        the arm). Counted in ``overruns``."""
-        if self._t0_ns is None:
-            return self.tick
-        missed = (time.monotonic_ns() - self._t0_ns) // self.period_ns - self.tick
-        if missed > 0:
-            self.tick += missed
-            self.overruns += missed
-        return self.tick
-
-    def scheduled_wall_ns(self) -> int:
-        """Scheduled time of the current tick in the bus time base (wall clock, ns)."""
-        return self._t0_ns + self.tick * self.period_ns + (time.time_ns() - time.monotonic_ns())
-
-    def stats(self) -> dict[str, Any]:
-        late_us = self._late_ns[: min(self._n, len(self._late_ns))] / 1e3
-        if late_us.size == 0:
-            return {"ticks": 0, "overruns": self.overruns, "clock": self.realtime}
-        p50, p99, p999 = np.percentile(late_us, [50, 99, 99.9])
-        return {"ticks": self.tick + 1, "overruns": self.overruns, "clock": self.realtime,
-                "late_p50_us": float(p50), "late_p99_us": float(p99), "late_p999_us": float(p999),
-                "late_max_us": float(late_us.max()), "period_us": self.period_ns / 1e3}
 
 
 class StopRamp:
@@ -209,7 +135,7 @@ class StopRamp:
         return q, dq, ddq, done
 
 
-def process_parser(name: str, description: str):
+def process_parser(name: str, description: str, sim_time: bool = False):
     """Arguments every driver process takes (its own are added by the driver): --rig --arm
     --robot --setpoint-timeout-s --extrapolate-max-s --state-rate-hz --auto-enable
     --exit-when-parent-dies --rig-id --base-port -v (the contract params: ``contract_params``)."""
@@ -226,6 +152,9 @@ def process_parser(name: str, description: str):
     ap.add_argument("--state-rate-hz", type=float, help="state publishing rate (default: native rate)")
     ap.add_argument("--auto-enable", action="store_true", help="enable right after start")
     ap.add_argument("--exit-when-parent-dies", action="store_true", help="stop when the parent process exits")
+    if sim_time:  # simulators only: hardware runs on the wall clock
+        ap.add_argument("--sim-time", action="store_true",
+                        help="run on the simulated clock (lockstep with drivers.sim_clock; participant = --arm)")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
     ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -260,6 +189,7 @@ def run_process(name: str, args, build) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    timing.install_from_args(args.arm, getattr(args, "sim_time", False))
     try:
         driver = build(args)
     except AgrtError as e:

@@ -18,13 +18,12 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
@@ -136,7 +135,7 @@ class SimArmDriver(DriverBase):
         (braking early enough not to overshoot a resting target).
         """
         P = self.period_s
-        t = time.monotonic()
+        t = self.cmd.t_ns / 1e9  # the tick's scheduled time: jitter in waking does not move the arm
         elapsed = P if self._t_adv is None else min(max(t - self._t_adv, 0.5 * P), 3.0 * P)
         self._t_adv = t
         if self.hw_params["tracking"] == "exact":
@@ -159,7 +158,7 @@ class SimArmDriver(DriverBase):
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = process_parser("sim_arm", __doc__.split("\n\n")[0])
+    ap = process_parser("sim_arm", __doc__.split("\n\n")[0], sim_time=True)
     ap.add_argument("--log", type=Path, help="JSONL log of applied commands and measured states")
     ap.add_argument("--rt-priority", type=int,
                     help="SCHED_FIFO priority of the servo thread, 0: off (default: the robot file's "

@@ -31,7 +31,6 @@ import logging
 import os
 import sys
 import threading
-import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -40,11 +39,12 @@ import numpy as np
 from agrt.signals import set_on_signals
 from agrt.bus.messages import ArmState, RgbdFrame, StereoFrameMsg
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt import timing
+from agrt.timing import now_ns
 from agrt.config import load_rig, load_robot
 from agrt.config.rig import BusConfig, RigConfig
 from agrt.config.robot import RobotConfig
-from agrt.errors import AgrtError, ConfigError, PerceptionError
+from agrt.errors import AgrtError, ClockEnded, ConfigError, PerceptionError
 from agrt.geometry import make_T
 from agrt.perception.state_history import JointStateHistory
 from agrt.perception.zed import ZED_MINI_BASELINE_M
@@ -147,10 +147,10 @@ class SimCameraModel:
         T_world_cam, q_neck, stale = pose
         T_world_obj = self.T_world_obj_at(t_ns)
         self.scene.set_object_pose(T_world_obj)
-        t0 = time.perf_counter()
+        t0 = timing.Clock.perf_s()
         c = self.cam
         rgb, depth = self.scene.render(T_world_cam, self.K, c.width_px, c.height_px, c.depth_min_m, c.depth_max_m)
-        ms = (time.perf_counter() - t0) * 1e3
+        ms = (timing.Clock.perf_s() - t0) * 1e3
         fr = SimFrame(t_ns, rgb, depth, T_world_cam, T_world_obj.copy(), self.grasp.attached, q_neck, stale, ms)
         if with_right is None:
             with_right = self.mode != "rgbd"
@@ -158,10 +158,10 @@ class SimCameraModel:
 
     def add_right(self, fr: SimFrame) -> SimFrame:
         """``fr`` with its right view rendered (the scene still holds ``fr``'s object pose)."""
-        t0 = time.perf_counter()
+        t0 = timing.Clock.perf_s()
         c = self.cam
         right, _ = self.scene.render(fr.T_world_cam @ self.T_cam_right, self.K, c.width_px, c.height_px)
-        return replace(fr, right=right, render_ms=fr.render_ms + (time.perf_counter() - t0) * 1e3)
+        return replace(fr, right=right, render_ms=fr.render_ms + (timing.Clock.perf_s() - t0) * 1e3)
 
 
 def _rows(T: np.ndarray) -> list[list[float]]:
@@ -195,13 +195,15 @@ class SimCamera:
                               "height_px": cam.height_px, "K": _rows(m.K), "rate_hz": 1e9 / self.period_ns,
                               "rig": m.rig.name, "mode": m.mode, "baseline_m": m.baseline_m})
             parent = os.getppid()
+            clock = timing.current()
             t_exp = (now_ns() // self.period_ns + 1) * self.period_ns
             delay_ns = int(max(cam.latency_s, SETTLE_S) * 1e9)
             while not stop.is_set():
                 if exit_when_parent_dies and os.getppid() != parent:
                     log.warning("parent process %d died; stopping", parent)
                     return
-                if stop.wait(max(0.0, (t_exp + delay_ns - now_ns()) / 1e9)):
+                clock.sleep_until_ns(t_exp + delay_ns)
+                if stop.is_set():
                     return
                 behind = (now_ns() - delay_ns - t_exp) // self.period_ns
                 if behind > 0:  # rendering fell behind: drop frames, never publish them late
@@ -209,6 +211,8 @@ class SimCamera:
                     t_exp += behind * self.period_ns
                 self._frame(t_exp, pubs, writer)
                 t_exp += self.period_ns
+        except ClockEnded:
+            return
         finally:
             bus.close()
             if writer:
@@ -259,6 +263,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--nice", type=int, default=DEFAULT_NICE,
                     help=f"scheduling niceness (default {DEFAULT_NICE}; kept as is where not permitted)")
     ap.add_argument("--exit-when-parent-dies", action="store_true")
+    ap.add_argument("--sim-time", action="store_true",
+                    help="run on the simulated clock (lockstep with drivers.sim_clock; participant 'camera')")
     ap.add_argument("--rig-id", help="override bus.rig_id (tests)")
     ap.add_argument("--base-port", type=int, help="override bus.base_port (tests)")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -267,6 +273,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    timing.install_from_args("camera", args.sim_time)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import threading
-import time
+from agrt import timing
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ class JsonlWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "w", buffering=1 << 16)
         self._flush_s = flush_s
-        self._t_flush = time.monotonic()
+        self._t_flush = timing.wall_monotonic_s()
         self._lock = threading.Lock()
 
     def write(self, obj: dict[str, Any]) -> None:
@@ -59,7 +59,7 @@ class JsonlWriter:
                 self._maybe_flush()
 
     def _maybe_flush(self) -> None:
-        t = time.monotonic()
+        t = timing.wall_monotonic_s()
         if t - self._t_flush >= self._flush_s:
             self._f.flush()
             self._t_flush = t

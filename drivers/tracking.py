@@ -12,12 +12,12 @@ reports live here too.
 from __future__ import annotations
 
 import logging
-import time
+from agrt import timing
 
 import numpy as np
 
 from agrt.bus.messages import ArmState, Setpoint
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.errors import DecodeError
 from drivers.servo import Command
 
@@ -56,7 +56,7 @@ class TrackingMixin:
     def _drain_setpoints(self) -> list[Setpoint | DecodeError]:
         """Everything that arrived since the last tick, decoded (outside the lock), in order."""
         out: list[Setpoint | DecodeError] = []
-        while (sample := self._sp_sub.try_recv()) is not None:
+        while (sample := self._next_setpoint()) is not None:
             try:
                 out.append(Setpoint.decode(sample.payload.to_bytes()))
             except DecodeError as e:
@@ -121,7 +121,7 @@ class TrackingMixin:
             if gap:
                 return self._reject("resume", gap)
         self._blend = self._resync_offset(q, dq, t_sched_ns)
-        self._active, self._jerk, self._t_applied_s, self._wd_armed = sp, jerk, time.monotonic(), True
+        self._active, self._jerk, self._t_applied_s, self._wd_armed = sp, jerk, timing.monotonic_s(), True
         self.last_applied_seq = sp.seq
         if sp.gripper_m is not None and self.has_gripper:
             self._gripper_cmd = float(np.clip(sp.gripper_m, 0.0, self.robot.gripper.open_width_m))
@@ -155,10 +155,10 @@ class TrackingMixin:
     def _usable(self, sp: Setpoint) -> bool:
         t = now_ns()
         return (t <= sp.deadline_ns and (t - sp.t_ns) / 1e9 <= self.params.extrapolate_max_s
-                and time.monotonic() - self._t_applied_s <= self.params.setpoint_timeout_s)
+                and timing.monotonic_s() - self._t_applied_s <= self.params.setpoint_timeout_s)
 
     def _watchdog(self) -> None:
-        age_s = time.monotonic() - self._t_applied_s
+        age_s = timing.monotonic_s() - self._t_applied_s
         if not self._wd_armed or age_s <= self.params.setpoint_timeout_s:
             return
         self._wd_armed = False
@@ -359,7 +359,7 @@ class TrackingMixin:
         self._event(key, text)
 
     def _event(self, key: str, text: str) -> None:
-        t = time.monotonic()
+        t = timing.monotonic_s()
         self._events[key] = (text, t)
         self.on_event(text)
         if t - self._log_times.get(key, -1e9) > 1.0:  # at most one log line per kind per second
@@ -368,7 +368,7 @@ class TrackingMixin:
 
     def _faults(self) -> list[str]:
         out = [self._latched[1]] if self._latched is not None else []
-        t = time.monotonic()
+        t = timing.monotonic_s()
         recent = sorted(((ts, txt) for txt, ts in self._events.values() if t - ts < EVENT_HOLD_S), reverse=True)
         out += [txt for _, txt in recent if txt not in out]
         return out[:MAX_EVENTS]

@@ -23,12 +23,12 @@ import logging
 import socket
 import sys
 import threading
-import time
 from collections import deque
 from typing import Any
 
 import numpy as np
 
+from agrt import timing
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
@@ -87,7 +87,7 @@ class URRtdeDriver(DriverBase):
         self._io = threading.Lock()  # one thread at a time in the control interface
         self._script_expected = False
         self._hw_fault: str | None = None
-        self._rx_stamp, self._t_stamp = -1.0, time.monotonic()
+        self._rx_stamp, self._t_stamp = -1.0, timing.wall_monotonic_s()
         self._t_read = self._t_stamp
         self.sent: deque = deque(maxlen=200_000)  # (monotonic s, Command, mode, gripper_meas) per servoJ sent
 
@@ -164,7 +164,7 @@ class URRtdeDriver(DriverBase):
         safety, robot = rx.getSafetyMode(), rx.getRobotMode()
         q, dq, cur = rx.getActualQ(), rx.getActualQd(), rx.getActualCurrent()
         stamp = rx.getTimestamp()
-        t = time.monotonic()
+        t = timing.wall_monotonic_s()
         # A stall of this process (not of the link) must not read as stale data: after a gap
         # in our own reads, the data gets a fresh allowance.
         if stamp != self._rx_stamp or t - self._t_read > 0.5 * self.hw_params["stale_data_s"]:
@@ -209,20 +209,20 @@ class URRtdeDriver(DriverBase):
             self._hw_fault = why = self._refusal_cause()
             self.report_fault(why)
             return
-        self.sent.append((time.monotonic(), self.cmd, self.mode, self._meas[3]))
+        self.sent.append((timing.wall_monotonic_s(), self.cmd, self.mode, self._meas[3]))
         if self._gripper is not None and gripper_m is not None:
             self._gripper.command_width(gripper_m)
 
     def _refusal_cause(self, wait_s: float = 0.006) -> str:
         """Why servoJ was refused: ur_rtde's control connection may see a stop a packet before
         our receive connection does, so give the latter up to ``wait_s`` (fault path only)."""
-        deadline = time.monotonic() + wait_s
+        deadline = timing.wall_monotonic_s() + wait_s
         while True:
             rx = self._rx
             why = self._hardware_fault(rx.getRuntimeState(), rx.getSafetyMode(), rx.getRobotMode(), 0.0)
-            if why or time.monotonic() > deadline:
+            if why or timing.wall_monotonic_s() > deadline:
                 return why or f"UR at {self.host}: servoJ refused (control script not ready for commands)"
-            time.sleep(0.001)
+            timing.wall_sleep_s(0.001)
 
     def hw_enable(self) -> None:
         self._ensure_script()
@@ -233,13 +233,13 @@ class URRtdeDriver(DriverBase):
         with self._io:
             if not self._ctl.isProgramRunning():
                 self._ctl.reuploadScript()
-        deadline = time.monotonic() + timeout_s
+        deadline = timing.wall_monotonic_s() + timeout_s
         while not (self._ctl.isProgramRunning() and self._rx.getRuntimeState() == PLAYING):
-            if time.monotonic() > deadline:
+            if timing.wall_monotonic_s() > deadline:
                 raise DriverError(f"{self.where}: the UR at {self.host} did not run the control script within "
                                   f"{timeout_s} s (robot mode {_mode_text(ROBOT, self._rx.getRobotMode())}, "
                                   f"safety mode {_mode_text(SAFETY, self._rx.getSafetyMode())})")
-            time.sleep(0.005)
+            timing.wall_sleep_s(0.005)
         self._script_expected = True
 
     def hw_disable(self) -> None:
@@ -278,11 +278,11 @@ class URRtdeDriver(DriverBase):
 
     @staticmethod
     def _wait(pred, timeout_s: float, error: str) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = timing.wall_monotonic_s() + timeout_s
         while not pred():
-            if time.monotonic() > deadline:
+            if timing.wall_monotonic_s() > deadline:
                 raise DriverError(error)
-            time.sleep(0.005)
+            timing.wall_sleep_s(0.005)
 
     def hw_close(self) -> None:
         try:

@@ -31,13 +31,12 @@ import logging
 import math
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt import timing
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig
 from agrt.errors import DriverError
@@ -145,7 +144,7 @@ class YamArmDriver(DriverBase):
 
     def _probe_motors(self) -> None:
         """Poll every motor with the disable frame until it answers; clear a stale timeout status."""
-        chain, t0 = self.chain, time.monotonic()
+        chain, t0 = self.chain, timing.wall_monotonic_s()
         idx = list(range(len(self.chain_cfg)))
         chain.send_special(dm.DISABLE)
         missing = chain.wait_for(lambda i, fb: True, idx, self.hw_params["connect_timeout_s"], t0,
@@ -158,14 +157,14 @@ class YamArmDriver(DriverBase):
         # A previous session that ended without disabling leaves "communication lost": benign at connect.
         timed_out = [i for i, r in enumerate(chain.readings()) if r.fb.status == dm.STATUS_TIMEOUT]
         if timed_out:
-            t1 = time.monotonic()
+            t1 = timing.wall_monotonic_s()
             chain.send_special(dm.CLEAR_ERROR, timed_out)
             chain.wait_for(lambda i, fb: fb.status != dm.STATUS_TIMEOUT, timed_out,
                            self.hw_params["connect_timeout_s"], t1, lambda m: chain.send_special(dm.CLEAR_ERROR, m))
 
     def hw_read(self):
         chain = self.chain
-        now = time.monotonic()
+        now = timing.wall_monotonic_s()
         with self._phase_lock:
             if self.phase == "off":
                 chain.send_special(dm.DISABLE)  # idempotent poll: keeps the motors off, gets feedback
@@ -178,7 +177,7 @@ class YamArmDriver(DriverBase):
         t = np.array([r.fb.t_nm for r in readings])
         n = self.dof
         q, dq = p[:n] + self._offset_rad, v[:n]
-        self._last = (q, dq, now_ns())
+        self._last = (q, dq, timing.now_ns())
         if self._log is not None:
             self._log.maybe_flush()
         return q, dq, t[:n], (self._gripper_width(p[n]) if self.has_gripper else None)
@@ -200,7 +199,7 @@ class YamArmDriver(DriverBase):
         with self._phase_lock:
             self.phase = "enabling"
         try:
-            t0 = time.monotonic()
+            t0 = timing.wall_monotonic_s()
             idx = list(range(len(self.chain_cfg)))
             chain.send_special(dm.ENABLE)
             bad = chain.wait_for(lambda i, fb: fb.status == dm.STATUS_ENABLED, idx,
@@ -225,11 +224,11 @@ class YamArmDriver(DriverBase):
         try:
             n_steps = max(1, int(round(self.hw_params["disable_ramp_s"] / self.period_s)))
             for k in range(n_steps, -1, -1):  # hold, kp ramps to 0, kd stays: the arm settles damped
-                t = time.monotonic()
+                t = timing.wall_monotonic_s()
                 self._send_hold(self.kp * (k / n_steps))
-                time.sleep(max(0.0, self.period_s - (time.monotonic() - t)))
+                timing.wall_sleep_s(max(0.0, self.period_s - (timing.wall_monotonic_s() - t)))
         finally:
-            t0 = time.monotonic()
+            t0 = timing.wall_monotonic_s()
             self.chain.send_special(dm.DISABLE)
             self.phase = "off"
             left = self.chain.wait_for(lambda i, fb: fb.status != dm.STATUS_ENABLED, range(len(self.chain_cfg)),
@@ -248,13 +247,13 @@ class YamArmDriver(DriverBase):
                                   f"{REENABLE_MOVED_RAD} rad from its hold target while off; disable and enable "
                                   "to resume from the measured position")
         if errs:
-            t0 = time.monotonic()
+            t0 = timing.wall_monotonic_s()
             for _ in range(3):  # as i2rt does
                 chain.send_special(dm.CLEAR_ERROR, errs)
             chain.wait_for(lambda i, fb: fb.status in (dm.STATUS_DISABLED, dm.STATUS_ENABLED), errs,
                            self.hw_params["connect_timeout_s"], t0)
             if self.phase == "on":
-                t1 = time.monotonic()
+                t1 = timing.wall_monotonic_s()
                 chain.send_special(dm.ENABLE, errs)
                 self._send_hold(self.kp)
                 bad = chain.wait_for(lambda i, fb: fb.status == dm.STATUS_ENABLED, errs,
@@ -271,14 +270,14 @@ class YamArmDriver(DriverBase):
                 self.chain.close()
         finally:
             if self._log is not None:
-                self._log.write({"type": "summary", "t_ns": now_ns(), "loop": self.loop_stats(),
+                self._log.write({"type": "summary", "t_ns": timing.now_ns(), "loop": self.loop_stats(),
                                  "clamps": self.clamps, "rejected": self.rejected, "superseded": self.superseded,
                                  "watchdog_trips": self.watchdog_trips, "last_applied_seq": self.last_applied_seq})
                 self._log.close()
 
     def on_event(self, text: str) -> None:
         if self._log is not None:
-            self._log.write({"type": "event", "t_ns": now_ns(), "text": text})
+            self._log.write({"type": "event", "t_ns": timing.now_ns(), "text": text})
 
     # ------------------------------------------------------------------ public extras
     def temperatures_c(self) -> dict[str, tuple[int, int]]:
@@ -294,7 +293,7 @@ class YamArmDriver(DriverBase):
         cmds = [dm.nearest_code_command(float(p), float(v), float(a), float(b), 0.0, mt)
                 for p, v, a, b, mt in zip(target_rad, vel_rad_s, kp, self.kd, self.chain.types)]
         self.chain.send_mit(cmds)
-        self._hold_motor_rad, self._t_sent_s = np.asarray(target_rad, dtype=float), time.monotonic()
+        self._hold_motor_rad, self._t_sent_s = np.asarray(target_rad, dtype=float), timing.wall_monotonic_s()
 
     def _send_hold(self, kp: np.ndarray) -> None:
         self._send(self._hold_motor_rad, np.zeros(len(self.chain_cfg)), kp)
@@ -352,7 +351,7 @@ class YamArmDriver(DriverBase):
                          "joint_names": r.joint_names, "period_s": self.period_s,
                          "q_min_rad": _floats(self.q_min_rad), "q_max_rad": _floats(self.q_max_rad),
                          "v_max_rad_s": _floats(self.v_max_rad_s), "a_max_rad_s2": _floats(self.a_max_rad_s2),
-                         "t0_ns": now_ns(), "channel": self.hw_params["channel"]})
+                         "t0_ns": timing.now_ns(), "channel": self.hw_params["channel"]})
 
     def _log_cmd(self, q_rad, dq_rad_s, ddq_rad_s2, gripper_m) -> None:
         c, (q_meas, dq_meas, t_meas_ns) = self.cmd, self._last

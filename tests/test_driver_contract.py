@@ -30,7 +30,7 @@ import pytest
 from agrt.bus.codec import PROTOCOL_VERSION
 from agrt.bus.messages import ArmState, ControlReply, ControlRequest, DriverInfo, EStop, Setpoint
 from agrt.bus.session import ROLE_PORTS, Bus
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config import load_robot
 from agrt.config.rig import BusConfig
 from agrt.config.robot import RobotConfig

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from agrt import timing
 from agrt.config import load_robot
 from agrt.config.rig import BusConfig
 from agrt.errors import DriverError
@@ -138,7 +139,7 @@ def test_a_stall_inside_a_tick_skips_the_missed_ticks():
     time.sleep(0.03)
     t_before_ns = time.time_ns()
     tick = loop.catch_up()
-    t_sched_ns = loop.scheduled_wall_ns()
+    t_sched_ns = loop.scheduled_ns()
     assert tick >= 15 and loop.overruns == tick - 1, (tick, loop.overruns)
     # the scheduled time is the latest deadline passed: at most one 2 ms period before the call
     assert t_before_ns - 2_100_000 < t_sched_ns <= time.time_ns(), (t_before_ns - t_sched_ns) / 1e6
@@ -177,13 +178,22 @@ def test_a_late_setpoint_is_extrapolated_along_its_acceleration_ramp_up_to_a_max
     assert not d._jerk_between(prev, _sp(5, 0.2, *state(0.2))).any()
 
 
-class _SimClock:
-    """Stands in for the wall clock the driver's tracking code reads (ns and monotonic s)."""
+class _ManualClock(timing.Clock):
+    """The installed clock the driver's tracking code reads, set by hand (bus and loop time)."""
 
     t_ns = 0
 
-    def monotonic(self) -> float:
-        return self.t_ns / 1e9
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def monotonic_ns(self) -> int:
+        return self.t_ns
+
+    def sleep_until_monotonic_ns(self, t_ns: int, spin_ns: int = 0) -> None:
+        self.t_ns = max(self.t_ns, t_ns)
+
+    def wait_for(self, cond, predicate, timeout_s: float) -> bool:
+        return predicate()
 
 
 def _jerk_profile(t_s: float, j: float = 120.0) -> tuple[float, float, float]:
@@ -201,12 +211,10 @@ def _jerk_profile(t_s: float, j: float = 120.0) -> tuple[float, float, float]:
 def _replay_with_gap(monkeypatch, robot, gap_start_s: float, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Driver ticks (UR5 2 ms, Rizon 4 10 ms) over 2 s of 500 Hz setpoints of _jerk_profile on
     two joints, none arriving during the gap; returns (applied q (N, n), true q (N, n))."""
-    import drivers.tracking as tracking
     from drivers.servo import Command
 
-    clock = _SimClock()
-    monkeypatch.setattr(tracking, "now_ns", lambda: clock.t_ns)
-    monkeypatch.setattr(tracking, "time", clock)
+    clock = _ManualClock()
+    monkeypatch.setattr(timing.clock, "_current", clock)
     d = SimArmDriver(robot, "manip", BUS, {})
     n = robot.dof
     q0, axis = robot.q_home_rad.copy(), np.r_[1.0, -0.7, np.zeros(n - 2)]

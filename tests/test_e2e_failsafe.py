@@ -68,15 +68,17 @@ def _wait_for(proc, path, text, timeout_s=90.0):
 
 
 def _dry_run_and_interrupt(tmp_path, rig_id: str, wait_for: str, settle_before_s: float, interrupt):
-    """Start a dry run, wait for ``wait_for`` in its output (+ ``settle_before_s``), call
-    ``interrupt(process, rig_path)``; returns (exit code, output, run dir, interrupt time)."""
+    """Start a realtime dry run (wall clock: a killed process must be survived by the others,
+    while on simulated time it ends the run), wait for ``wait_for`` in its output (+
+    ``settle_before_s``), call ``interrupt(process, rig_path)``; returns (exit code, output, run
+    dir, interrupt time)."""
     rig_path = rig_copy(tmp_path, "ur5", free_base_port(), rig_id)
     run = tmp_path / "run"
     run.mkdir()
     log = tmp_path / "deploy.log"
     with open(log, "wb") as f:
         p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
-                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
+                    "--dry-run", "--realtime", "--rig", str(rig_path), "--run-dir", str(run)], f)
         try:
             _wait_for(p, log, wait_for)
             time.sleep(settle_before_s)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config import load_rig
 from agrt.geometry import inv_T, make_T
 from agrt.planning.planner import MotionPlanner

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config import load_rig
 from agrt.errors import SafetyStop
 from agrt.planning.planner import MotionPlanner

@@ -11,7 +11,7 @@ import pytest
 
 from agrt.bus.codec import pack
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.errors import PerceptionError
 from agrt.perception.bus_source import BusStereoSource, publish_stereo
 from agrt.perception.recording import RecordingEnded, RecordingSource, RecordingTee, RecordingWriter

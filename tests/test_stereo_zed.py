@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config import load_rig
 from agrt.errors import ConfigError, PerceptionError
 from agrt.geometry import inv_T, make_T

@@ -1,54 +1,80 @@
-"""PeriodicClock, try_realtime and LatenessStats (loose timing only; no tight wall-clock bounds)."""
+"""The streamer's RateLoop on the wall clock, try_realtime and LatenessStats (loose timing only;
+no tight wall-clock bounds)."""
 
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 import pytest
 
+from agrt import timing
 from agrt.errors import ConfigError
 from agrt.streamer import clock as clock_mod
-from agrt.streamer.clock import LatenessStats, PeriodicClock, try_realtime
+from agrt.streamer.clock import LatenessStats, try_realtime
+from agrt.timing.rate import RateLoop
 
 
 def test_ticks_at_the_right_average_period():
-    clk = PeriodicClock(200.0)
-    clk.start()
-    deadlines, wakeups = [], []
+    wall = timing.WallClock()
+    loop = RateLoop(200.0, clock=wall)
+    loop.start()
+    ticks, deadlines, wakeups = [], [], []
     for _ in range(100):
-        late_ns = clk.wait()
-        assert late_ns >= 0
-        deadlines.append(clk.deadline_ns)
-        wakeups.append(time.monotonic_ns())
+        ticks.append(loop.wait())
+        woke = wall.monotonic_ns()
+        assert loop.last_late_ns >= 0
+        deadlines.append(loop.scheduled_monotonic_ns())
+        wakeups.append(woke)
+        assert woke >= deadlines[-1]  # never returns before its deadline
+    assert np.all(np.diff(ticks) >= 1)
     grid = np.diff(deadlines)
-    assert np.all(grid % clk.period_ns == 0)  # deadlines stay on the absolute grid
+    assert np.all(grid % loop.period_ns == 0)  # deadlines stay on the absolute grid
+    assert np.all(grid // loop.period_ns == np.diff(ticks))  # the tick index is the grid index
     mean_period_s = (wakeups[-1] - wakeups[0]) / 99 / 1e9
     assert 0.004 < mean_period_s < 0.010  # 5 ms nominal; loose for a loaded CI machine
-    assert clk.ticks == 100
+    assert loop.tick == ticks[-1] == 99 + loop.overruns
+    assert loop.stats()["ticks"] == loop.tick + 1
+
+
+def test_start_anchors_the_first_deadline():
+    wall = timing.WallClock()
+    loop = RateLoop(100.0, clock=wall)
+    first_ns = wall.monotonic_ns() + 20_000_000
+    loop.start(first_ns)
+    assert loop.wait() == 0
+    assert loop.scheduled_monotonic_ns() == first_ns and wall.monotonic_ns() >= first_ns
+    assert loop.wait() == 1 + loop.overruns
+    assert loop.scheduled_monotonic_ns() - first_ns == loop.tick * loop.period_ns
 
 
 def test_blocked_tick_skips_ahead_and_counts_overruns():
-    clk = PeriodicClock(200.0)
-    clk.wait()
-    first = clk.deadline_ns
-    time.sleep(4.5 * clk.period_ns / 1e9)  # blocked: the next deadline is missed by >3 periods
-    late_ns = clk.wait()
-    woke_ns = clk.deadline_ns + late_ns
-    assert late_ns >= 3 * clk.period_ns
-    assert clk.overruns >= 3
-    assert clk.overruns == late_ns // clk.period_ns
-    clk.wait()  # the next tick lies after the late wake-up: no burst of catch-up ticks
-    assert woke_ns < clk.deadline_ns <= woke_ns + clk.period_ns
-    assert (clk.deadline_ns - first) % clk.period_ns == 0
+    wall = timing.WallClock()
+    loop = RateLoop(50.0, clock=wall)  # 20 ms period: room for a loaded machine
+    assert loop.wait() == 0
+    first = loop.scheduled_monotonic_ns()
+    timing.wall_sleep_s(4.1 * loop.period_ns / 1e9)  # blocked: the next deadlines are missed by >3 periods
+    tick = loop.wait()
+    woke_ns = wall.monotonic_ns()
+    assert loop.overruns >= 3
+    assert tick == 1 + loop.overruns  # the missed ticks are skipped, not run
+    late_deadline = loop.scheduled_monotonic_ns()
+    assert (late_deadline - first) % loop.period_ns == 0 and late_deadline <= woke_ns
+    assert 0 <= loop.last_late_ns < loop.period_ns  # the latest deadline passed, not a missed one
+    overruns = loop.overruns
+    nxt = loop.wait()  # the next tick lies after the late wake-up: no burst of catch-up ticks
+    assert nxt == tick + 1 + (loop.overruns - overruns)
+    assert woke_ns < loop.scheduled_monotonic_ns() <= woke_ns + (nxt - tick) * loop.period_ns
+    assert (loop.scheduled_monotonic_ns() - first) % loop.period_ns == 0
 
 
 def test_clock_rejects_bad_rates():
     with pytest.raises(ConfigError):
-        PeriodicClock(0.0)
+        RateLoop(0.0)
     with pytest.raises(ConfigError):
-        PeriodicClock(100.0, spin_s=-1.0)
+        RateLoop(float("nan"))
+    with pytest.raises(ConfigError):
+        RateLoop(100.0, spin_s=-1.0)
 
 
 def test_try_realtime_permitted(monkeypatch):

@@ -11,7 +11,7 @@ import pytest
 
 from agrt.bus.messages import ArmState, ControlReply, ControlRequest, Setpoint
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config import load_robot
 from agrt.errors import DriverError
 from drivers.fakes.ur_controller import free_loopback_host

@@ -20,7 +20,6 @@ import asyncio
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +27,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from agrt import timing  # noqa: E402
 from agrt.bus.messages import Setpoint  # noqa: E402
 from agrt.bus.session import Bus  # noqa: E402
-from agrt.clock import now_ns  # noqa: E402
+from agrt.timing import now_ns  # noqa: E402
 from agrt.config import load_rig  # noqa: E402
 from agrt.geometry import make_T, rot_z  # noqa: E402
 from agrt.planning.planner import MotionPlanner  # noqa: E402
@@ -56,14 +56,14 @@ def bench_ik(rig_name: str, n: int = 400) -> None:
         for i in range(n):  # a circle of 3 cm radius, 1.5 deg twist per step: chunk-like steps
             a = 2 * np.pi * i / 60
             T = make_T(T0[:3, :3] @ rot_z(0.15 * np.sin(a)), T0[:3, 3] + 0.03 * np.array([np.cos(a) - 1, np.sin(a), 0]))
-            t = time.perf_counter()
+            t = timing.perf_s()
             r = k.ik(T, q)
-            warm.append((time.perf_counter() - t) * 1e6)
+            warm.append((timing.perf_s() - t) * 1e6)
             if r.converged:
                 q = r.q_rad
-            t = time.perf_counter()
+            t = timing.perf_s()
             k.ik(T, k.config.q_home_rad + 0.3)
-            cold.append((time.perf_counter() - t) * 1e6)
+            cold.append((timing.perf_s() - t) * 1e6)
         w, c = pct(warm, 50, 99), pct(cold, 50, 99)
         print(line(f"IK {k.config.name} warm-started", w, "us") + f"   cold-start p50 {c[0]:.1f} us "
               f"(warm/cold {w[0] / c[0]:.2f}x)")
@@ -93,15 +93,15 @@ def bench_chunk(rig_name: str, n: int = 60) -> None:
     warm, cold, outcome = [], [], ""
     for i in range(n):
         t0 = now_ns()
-        t = time.perf_counter()
+        t = timing.perf_s()
         res = pl.plan_chunk(Ts_obj, Ts_head, t0, 0.1, t0, T_head, {r: (t0 - 1, q) for r, q in q0.items()})
-        warm.append((time.perf_counter() - t) * 1e3)
+        warm.append((timing.perf_s() - t) * 1e3)
         outcome = res.outcome
-        t = time.perf_counter()  # baseline: the same chunk with every IK started from home
+        t = timing.perf_s()  # baseline: the same chunk with every IK started from home
         for role, Ts in (("manip", res.targets["Ts_world_ee"]), ("neck", res.targets["Ts_world_pflange"])):
             for T in Ts:
                 (kin[role].ik_ee if role == "manip" else kin[role].ik)(T, home[role])
-        cold.append((time.perf_counter() - t) * 1e3)
+        cold.append((timing.perf_s() - t) * 1e3)
     w, c = pct(warm, 50, 99), pct(cold, 50, 99)
     print(line(f"chunk plan {rig.manipulator.robot}+yam, 19 steps ({outcome})", w, "ms")
           + f"   cold-IK-only baseline p50 {c[0]:.2f} ms ({w[0] / c[0]:.2f}x)")
@@ -133,12 +133,12 @@ def bench_tick(rig_name: str, n: int = 3000) -> None:
             dts = []
             for i in range(n):
                 tn = t0 + i * 2_000_000
-                t = time.perf_counter()
+                t = timing.perf_s()
                 qs = {r: tr.step(tn) for r, tr in trs.items()}
                 scene.check({r: v[0] for r, v in qs.items()})
                 for r, (q_, dq, ddq) in qs.items():
                     pub[r].put(Setpoint(r, i + 1, tn, tn + 20_000_000, q_, dq, ddq, None, 1).encode())
-                dts.append((time.perf_counter() - t) * 1e6)
+                dts.append((timing.perf_s() - t) * 1e6)
             out[name] = pct(dts, 50, 99, 99.9)
     r, b = out["ruckig"], out["linear baseline"]
     print(line("streamer tick compute, 2 arms", r, "us", ("p50", "p99", "p99.9"))

@@ -14,10 +14,10 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import time
 
 import numpy as np
 
+from agrt import timing
 from agrt.config import load_rig
 from agrt.geometry import make_T, pose_error
 from agrt.perception.calibration import CalibrationConfig, CalibrationError, calibrate, camera_in_pbase
@@ -50,13 +50,13 @@ def bench_calibration(n: int = 40, seed: int = 0, spread_rad: float = 0.12, iter
         imgs = [scene.render(T, K, rig.camera.width_px, rig.camera.height_px)[0]
                 for T in (T_world_cam, T_world_cam @ make_T(p=[BASELINE_M, 0, 0]))]
         frame = StereoFrame("head", i, 0, *imgs, K, BASELINE_M)
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         try:
             res = calibrate(frame, T_pbase_cam, rig.spheres, cfg)
         except CalibrationError as e:
             fails[str(e).split(" (")[0].split(":")[0]] += 1
             continue
-        times_s.append(time.perf_counter() - t0)
+        times_s.append(timing.perf_s() - t0)
         dp, dr = pose_error(res.T_world_pbase, T_gt)
         pos_m.append(dp)
         rot_deg.append(float(np.degrees(dr)))

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from agrt import timing  # noqa: E402
 from agrt.config import load_rig  # noqa: E402
 from agrt.geometry import make_T  # noqa: E402
 from agrt.perception.depth import DepthEstimator, make_depth_estimator  # noqa: E402
@@ -97,9 +97,9 @@ def time_estimators(ests: dict[str, DepthEstimator], frame: StereoFrame, runs: i
     last = {name: est.estimate(frame) for name, est in ests.items()}  # warm-up
     for _ in range(runs):
         for name, est in ests.items():
-            t0 = time.perf_counter()
+            t0 = timing.perf_s()
             last[name] = est.estimate(frame)
-            ts_ms[name].append((time.perf_counter() - t0) * 1e3)
+            ts_ms[name].append((timing.perf_s() - t0) * 1e3)
     stats = {name: {"median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "n": runs}
              for name, t in ts_ms.items()}
     return stats, last

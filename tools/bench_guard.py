@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agrt import timing  # noqa: E402
 import agrt.streamer.process as sp  # noqa: E402
 from agrt.bus.session import Bus  # noqa: E402
 from agrt.config import load_rig  # noqa: E402
@@ -65,9 +65,9 @@ def run(variant: str, rig, kin, scene, bus) -> tuple[np.ndarray, int]:
     out = []
     for _ in range(int(3.8e9 / DT_NS)):
         t += DT_NS
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         s._setpoints(t)
-        out.append((time.perf_counter() - t0) * 1e6)
+        out.append((timing.perf_s() - t0) * 1e6)
     if s.stopped is not None:
         raise SystemExit(f"bench plan stopped: {s.stopped}")
     return np.asarray(out), queried

@@ -5,17 +5,17 @@
 IK: the target moves 1-3 cm and 1-3 degrees from the seed's flange pose (a policy waypoint
 following the previous one); the seed is a random in-limit configuration near home.
 Collision: UR5 + YAM + table in the rig-like placement of the tests, configurations near
-home (all free). Timings wrap only the call, with ``time.perf_counter_ns``.
+home (all free). Timings wrap only the call, with ``agrt.timing.perf_s``.
 The main benchmark imports :func:`bench_ik` and :func:`bench_collision`.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
+from agrt import timing
 from agrt.config import load_robot
 from agrt.geometry import exp_SO3, xyz_rpy_to_T
 from agrt.robot.collision import CollisionScene
@@ -61,9 +61,9 @@ def bench_ik(robot_name: str, n: int = 2000, seed: int = 0) -> dict:
     for _ in range(n):
         q_seed = np.clip(q_home + rng.uniform(-0.3, 0.3, kin.dof), kin.q_min_rad, kin.q_max_rad)
         T_target = _waypoint(kin.fk(q_seed), rng)
-        t0 = time.perf_counter_ns()
+        t0 = timing.perf_s()
         res = kin.ik(T_target, q_seed)
-        ts.append(time.perf_counter_ns() - t0)
+        ts.append((timing.perf_s() - t0) * 1e9)  # ns
         iters.append(res.iterations)
         ok += res.converged
     return {"robot": robot_name, **_stats_us(ts), "iterations_mean": float(np.mean(iters)),
@@ -79,9 +79,9 @@ def bench_collision(n: int = 2000, seed: int = 0) -> dict:
           for _ in range(n)]
     ts, n_colliding = [], 0
     for q in qs:
-        t0 = time.perf_counter_ns()
+        t0 = timing.perf_s()
         contacts = scene.check(q)
-        ts.append(time.perf_counter_ns() - t0)
+        ts.append((timing.perf_s() - t0) * 1e9)  # ns
         n_colliding += bool(contacts)
     n_shapes = sum(len(a.urdf.links[ln].collisions)
                    for a in arms.values() for ln in a.collision_links)

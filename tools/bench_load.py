@@ -14,15 +14,15 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from agrt import timing
 from agrt.bus.messages import Setpoint, StreamerStatus
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config import load_rig
 from agrt.config.load import REPO_ROOT
 from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder
@@ -74,11 +74,11 @@ def _load_worker(stop: threading.Event, rig, counts: dict) -> None:
 async def _asyncio_timer(duration_s: float) -> list[float]:
     late = []
     period = 0.002
-    t_next = time.monotonic() + period
-    t_end = time.monotonic() + duration_s
-    while time.monotonic() < t_end:
-        await asyncio.sleep(max(0.0, t_next - time.monotonic()))
-        late.append((time.monotonic() - t_next) * 1e6)
+    t_next = timing.wall_monotonic_s() + period  # the event loop's own clock (time.monotonic)
+    t_end = timing.wall_monotonic_s() + duration_s
+    while timing.wall_monotonic_s() < t_end:
+        await timing.asleep(max(0.0, t_next - timing.wall_monotonic_s()))  # asyncio.sleep (wall clock here)
+        late.append((timing.wall_monotonic_s() - t_next) * 1e6)
         t_next += period
     return late
 
@@ -93,7 +93,7 @@ def receiver(rig_path: str, out_path: str, duration_s: float, arm: str = "manip"
     lat: list[float] = []
     with Bus(rig.bus, "tool") as bus:
         bus.subscribe(bus.keys.setpoint(arm), Setpoint, lambda m: lat.append(now_ns() - (m.deadline_ns - d_ns)))
-        time.sleep(duration_s)
+        timing.wall_sleep_s(duration_s)
     np.save(out_path, np.asarray(lat, float) / 1e3)
 
 
@@ -113,33 +113,33 @@ def bench_streamer_under_load(load_s: float = 20.0) -> None:
     try:
         with Bus(rig.bus, "runtime") as bus:
             bus.subscribe(bus.keys.streamer_status, StreamerStatus, status.append)
-            deadline = time.time() + 30
-            while not status and time.time() < deadline:
-                time.sleep(0.1)
+            deadline = timing.wall_monotonic_s() + 30
+            while not status and timing.wall_monotonic_s() < deadline:
+                timing.wall_sleep_s(0.1)
             if not status:
                 print("  streamer did not start; skipping")
                 return
             # Baseline: this process puts the same message at 500 Hz to a receiver process.
             rx = _receive(rig_path, tmp / "raw.npy", 6.0, arm="bench")
-            time.sleep(1.0)
+            timing.wall_sleep_s(1.0)
             pub = bus.publisher(bus.keys.setpoint("bench"), realtime=True)
             z = np.zeros(6)
             for i in range(2000):
                 t = now_ns()
                 pub.put(Setpoint("bench", i + 1, t, t + int(rig.streamer.setpoint_deadline_s * 1e9), z, z, z, None,
                                  0).encode())
-                time.sleep(0.002)
+                timing.wall_sleep_s(0.002)
             rx.wait(30)
             raw_lat = np.load(tmp / "raw.npy")
             rx = _receive(rig_path, tmp / "idle.npy", 8.0)
-            time.sleep(20.5)  # a full 10 000-tick window of idle ticks
+            timing.wall_sleep_s(20.5)  # a full 10 000-tick window of idle ticks
             idle = status[-1]
             rx.wait(30)
             idle_lat = np.load(tmp / "idle.npy")
             stop, counts = threading.Event(), {"iters": 0}
             th = threading.Thread(target=_load_worker, args=(stop, rig, counts), daemon=True)
             th.start()
-            time.sleep(6.0)  # policy build + load
+            timing.wall_sleep_s(6.0)  # policy build + load
             rx = _receive(rig_path, tmp / "loaded.npy", min(load_s, 10.0))
             base = asyncio.run(_asyncio_timer(load_s))
             loaded = status[-1]

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -36,6 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agrt import timing  # noqa: E402
 from agrt.config import load_rig  # noqa: E402
 from agrt.geometry import make_T  # noqa: E402
 from agrt.perception.cloud import PixelGrid  # noqa: E402
@@ -106,20 +106,20 @@ def bench(w: int, h: int, n: int, crop_min=CROP_MIN, crop_max=CROP_MAX) -> dict:
                           rig.camera.depth_min_m, rig.camera.depth_max_m)
     rows: dict[str, list[float]] = {k: [] for k in STAGES}
     for i in range(n + 1):  # the first round warms up (matchers are created)
-        c0 = time.process_time()
-        t0 = time.perf_counter()
+        c0 = timing.cpu_s()
+        t0 = timing.perf_s()
         roi = b.depth_roi(fr.K, w, h, q)
-        t1 = time.perf_counter()
+        t1 = timing.perf_s()
         d = est.estimate(fr, roi)
-        t2 = time.perf_counter()
+        t2 = timing.perf_s()
         obs = b.build(0, fr.left, d.depth_m, fr.K, q)
-        t3 = time.perf_counter()
-        c3 = time.process_time()
+        t3 = timing.perf_s()
+        c3 = timing.cpu_s()
         bd = base.estimate(fr)
-        t4 = time.perf_counter()
+        t4 = timing.perf_s()
         pb, _ = _baseline_cloud(bd.disparity_px, fr.K, fr.baseline_m, T_world_cam, fr.left, crop_min, crop_max)
-        t5 = time.perf_counter()
-        c5 = time.process_time()
+        t5 = timing.perf_s()
+        c5 = timing.cpu_s()
         if i == 0:
             continue
         ms = {"roi": t1 - t0, "match": d.timings_ms["match"] / 1e3, "depth": t2 - t1,

@@ -17,14 +17,15 @@ from __future__ import annotations
 
 import argparse
 import threading
-import time
 
 import numpy as np
 
+from agrt import timing
 from agrt.streamer.baseline import LinearReplaceTracker
-from agrt.streamer.clock import LatenessStats, PeriodicClock, drop_realtime, try_realtime
+from agrt.streamer.clock import LatenessStats, drop_realtime, try_realtime
 from agrt.streamer.plan import NS_PER_S, JointPlan
 from agrt.streamer.tracker import RuckigTracker
+from agrt.timing.rate import RateLoop
 
 T0_NS = 1_700_000_000 * NS_PER_S  # simulated bus time of t = 0
 AMP_RAD = np.array([0.0, 0.30, 0.25, 0.35, 0.20, 0.30])  # (6,) sinusoid amplitudes
@@ -233,9 +234,9 @@ def step_cost(dof: int = 7, n_steps: int = 5000) -> dict[str, float]:
         cost = np.empty(n_steps)
         for i in range(n_steps):
             now = T0_NS + i * 2_000_000
-            a = time.perf_counter_ns()
+            a = timing.perf_s()
             tr.step(now)
-            cost[i] = time.perf_counter_ns() - a
+            cost[i] = (timing.perf_s() - a) * 1e9
         out[name] = {"median_us": float(np.median(cost) / 1e3),
                      "p99_us": float(np.percentile(cost, 99) / 1e3)}
     return out
@@ -243,12 +244,13 @@ def step_cost(dof: int = 7, n_steps: int = 5000) -> dict[str, float]:
 
 def _measure_clock(rate_hz: float, duration_s: float, realtime: bool, res: dict) -> None:
     sched = try_realtime(50) if realtime else "SCHED_OTHER (not requested)"
-    clock, stats = PeriodicClock(rate_hz), LatenessStats(int(rate_hz * duration_s) + 10)
+    # The streamer's loop (RateLoop, its default spin_s) on the wall clock: this measures the host.
+    clock, stats = RateLoop(rate_hz, clock=timing.WallClock()), LatenessStats(int(rate_hz * duration_s) + 10)
     try:
         for _ in range(int(rate_hz * duration_s)):
             before = clock.overruns
-            late = clock.wait()
-            stats.add(late, clock.overruns - before)
+            clock.wait()
+            stats.add(clock.last_late_ns, clock.overruns - before)
     finally:
         if realtime:
             drop_realtime()
@@ -256,7 +258,7 @@ def _measure_clock(rate_hz: float, duration_s: float, realtime: bool, res: dict)
 
 
 def clock_lateness(rate_hz: float = 500.0, duration_s: float = 3.0) -> dict:
-    """PeriodicClock lateness on an idle machine, in a thread without and with try_realtime."""
+    """RateLoop lateness on an idle machine, in a thread without and with try_realtime."""
     out = {}
     for label, rt in (("default", False), ("try_realtime", True)):
         res: dict = {}
@@ -296,7 +298,7 @@ def _print_comparison(res: dict) -> None:
 
 
 def _print_clock(res: dict, rate_hz: float, duration_s: float) -> None:
-    print(f"\nPeriodicClock lateness, {rate_hz:.0f} Hz for {duration_s} s, idle (µs):")
+    print(f"\nRateLoop lateness, {rate_hz:.0f} Hz for {duration_s} s, idle (µs):")
     for label, r in res.items():
         print(f"  {label:13s} p50 {r['p50_us']:7.1f}  p99 {r['p99_us']:7.1f}  p99.9 "
               f"{r['p999_us']:7.1f}  max {r['max_us']:8.1f}  overruns {r['overruns']}"

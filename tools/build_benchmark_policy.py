@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +28,7 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agrt import timing  # noqa: E402
 from agrt.policy.loader import load_policy, save_policy, synthetic_cloud  # noqa: E402
 from agrt.policy.metadata import ObservationSpec, PolicyMetadata  # noqa: E402
 
@@ -161,12 +161,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads for the timing")
     args = ap.parse_args(argv)
     out = args.out.with_suffix("." + args.format) if args.format else args.out
-    t0 = time.perf_counter()
+    t0 = timing.perf_s()
     meta = build_benchmark_policy(out, fixed_num_points=args.points if args.fixed else None)
     n_params = sum(p.numel() for p in BenchmarkPolicy().parameters())
     print(
         f"wrote {out} ({meta.name}, {n_params / 1e6:.2f} M parameters) "
-        f"in {time.perf_counter() - t0:.1f} s"
+        f"in {timing.perf_s() - t0:.1f} s"
     )
     time_policy(out, args.points, args.threads)
     return 0

@@ -31,6 +31,7 @@ from typing import Iterator
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from agrt import timing  # noqa: E402
 from agrt.config import load_robot  # noqa: E402
 from agrt.hil.setup import free_base_port  # noqa: E402
 
@@ -106,7 +107,7 @@ def run_arm(robot: str, out: Path, scenarios: list[str], index: int) -> tuple[in
     """(exit code of `agrt hil`, its report or None, wall time s)."""
     rig, kind, fake = ARMS[robot]
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
+    t0 = timing.perf_s()
     with fake(out / "fake.log") as (driver_args, env):
         argv = [sys.executable, "-m", "agrt.cli", "hil", "--robot", robot, "--rig", rig, "--driver", kind, "--fake",
                 "--rig-id", f"hilfake{os.getpid()}x{index}", "--base-port", str(free_base_port()),
@@ -120,7 +121,7 @@ def run_arm(robot: str, out: Path, scenarios: list[str], index: int) -> tuple[in
             except subprocess.TimeoutExpired:
                 code = 124
     report = out / "hil_report.json"
-    return code, (json.loads(report.read_text()) if report.is_file() else None), time.monotonic() - t0
+    return code, (json.loads(report.read_text()) if report.is_file() else None), timing.perf_s() - t0
 
 
 def _check(rep: dict, scenario: str, metric: str) -> str:

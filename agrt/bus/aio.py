@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
+from agrt import timing
 from agrt.bus.session import Bus
 
 
@@ -40,7 +41,7 @@ class AsyncSubscription:
     async def get(self, timeout_s: float | None = None):
         if timeout_s is None:
             return await self._queue.get()
-        return await asyncio.wait_for(self._queue.get(), timeout_s)
+        return await timing.current().await_timeout(self._queue.get(), timeout_s)
 
     def get_nowait(self):
         """Newest queued message or None; drains older ones."""

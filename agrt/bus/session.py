@@ -9,6 +9,7 @@ Other roles (tests, tools, HIL) listen on an ephemeral port and connect to all r
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import threading
@@ -16,13 +17,17 @@ from typing import Any, Callable
 
 import zenoh
 
+from agrt import timing
 from agrt.bus.keys import Keys
 from agrt.config.rig import BusConfig
 from agrt.errors import BusError, DecodeError
 
 log = logging.getLogger(__name__)
 
-ROLE_PORTS = {"runtime": 0, "streamer": 1, "manip": 2, "neck": 3, "camera": 4}
+ROLE_PORTS = {"runtime": 0, "streamer": 1, "manip": 2, "neck": 3, "camera": 4, "clock": 5}
+# On simulated time a query waits for the other process's step to end, not for hardware: the
+# timeout only detects a dead peer and must outlast a loaded machine's slowest step.
+SIM_QUERY_TIMEOUT_S = 30.0
 
 
 def session_config(bus: BusConfig, role: str) -> zenoh.Config:
@@ -54,6 +59,10 @@ class Bus:
 
     Callbacks run on zenoh's network threads (``indirect=False``): keep them short and
     never block; hand work to a queue or event loop (see :mod:`agrt.bus.aio`).
+
+    On a simulated clock (:mod:`agrt.timing.sim`) publishers stamp and count every message and
+    subscribers receive them at the start of the next window, in a fixed order, on the
+    stepping thread; queryable handlers run between windows.
     """
 
     def __init__(self, bus: BusConfig, role: str):
@@ -70,6 +79,9 @@ class Bus:
         self._closed = False
         self.decode_errors = 0
         self.last_decode_error = ""
+        self.clock = timing.current()
+        if self.clock.simulated:
+            self.clock.attach(self.session, bus.rig_id)
 
     def __enter__(self) -> "Bus":
         return self
@@ -83,16 +95,15 @@ class Bus:
         return ent
 
     def publisher(self, key: str, *, realtime: bool = False, block: bool = False):
-        return self._keep(
-            self.session.declare_publisher(
-                key,
-                priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
-                express=realtime,
-                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
-            )
-        )
+        kw = {"priority": zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA, "express": realtime,
+              "congestion_control": zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP}
+        if self.clock.simulated:
+            return self._keep(self.clock.publisher(self.session, key, **kw))
+        return self._keep(self.session.declare_publisher(key, **kw))
 
     def subscribe_raw(self, key: str, on_sample: Callable[[Any], None]):
+        if self.clock.simulated:
+            return self._keep(self.clock.subscribe(self.session, key, on_sample))
         return self._keep(
             self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
         )
@@ -112,17 +123,32 @@ class Bus:
         until the returned ``poll()`` decodes and returns them, in order, on the caller's thread.
         For realtime loops: no Python callback thread, which the OS may deschedule while it holds
         the GIL, stands between the network and the loop. Bad messages are counted and skipped."""
-        sub = self._keep(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity)))
+        next_sample = self.poll_raw(key, capacity)
 
         def poll() -> list:
             out = []
-            while (sample := sub.try_recv()) is not None:
+            while (sample := next_sample()) is not None:
                 msg = self._decode(key, msg_cls, sample)
                 if msg is not None:
                     out.append(msg)
             return out
 
         return poll
+
+    def poll_raw(self, key: str, capacity: int = 64) -> Callable[[], Any]:
+        """``next_sample()`` -> the oldest sample of ``key`` not yet taken, or None; at most
+        ``capacity`` kept (the oldest dropped). zenoh's ring buffer on a wall clock; on a
+        simulated clock a ring filled at each window's delivery."""
+        if not self.clock.simulated:
+            sub = self._keep(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity)))
+            return sub.try_recv
+        ring: collections.deque = collections.deque(maxlen=capacity)
+        self.subscribe_raw(key, ring.append)
+
+        def next_sample():
+            return ring.popleft() if ring else None
+
+        return next_sample
 
     def _decode(self, key: str, msg_cls, sample):
         """``sample`` decoded as ``msg_cls``, or None (counted and logged) if it is malformed."""
@@ -139,12 +165,14 @@ class Bus:
             log.warning("rejected message (%d so far): %s", self.decode_errors, text)
 
     def queryable(self, key: str, handler: Callable[[bytes], bytes]):
-        """Serve ``key``: ``handler(request_payload) -> reply_payload`` (runs on a zenoh thread)."""
+        """Serve ``key``: ``handler(request_payload) -> reply_payload`` (runs on a zenoh thread,
+        between simulation steps on a simulated clock)."""
 
         def cb(query):
             payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
-                reply = handler(payload)
+                with self.clock.exclusive():
+                    reply = handler(payload)
             except Exception as e:  # a handler bug must not kill the driver's queryable
                 log.exception("queryable %s failed", key)
                 query.reply_err(f"{type(e).__name__}: {e}".encode())
@@ -155,6 +183,8 @@ class Bus:
 
     def query(self, key: str, payload: bytes = b"", timeout_s: float = 2.0) -> bytes:
         """One request/reply; BusError if nobody answers in time or the reply is an error."""
+        if self.clock.simulated:
+            timeout_s = max(timeout_s, SIM_QUERY_TIMEOUT_S)
         for reply in self.session.get(key, payload=payload, timeout=timeout_s):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
@@ -185,6 +215,8 @@ class Bus:
                 return
             self._closed = True
             ents, self._entities = self._entities, []
+        if self.clock.simulated:
+            self.clock.leave()
         for e in reversed(ents):
             try:
                 e.undeclare()

@@ -190,6 +190,23 @@ class DriverWatchConfig(StrictModel):
     connect_timeout_s: float = Field(default=10.0, gt=0, le=120)
 
 
+class StageLatencyConfig(StrictModel):
+    """Simulated compute time per stage (``fixed`` latency model), ms. The defaults stand for a
+    GPU workstation running a diffusion policy: SGBM depth + cloud, K-step denoising, IK."""
+
+    perception_ms: float = Field(default=30.0, ge=0, le=2000)
+    policy_ms: float = Field(default=120.0, ge=0, le=5000)
+    planning_ms: float = Field(default=20.0, ge=0, le=2000)
+
+
+class SimTimeConfig(StrictModel):
+    """Simulated time (dry runs and ``agrt eval``): lockstep step and the latency model."""
+
+    step_ms: float = Field(default=2.0, ge=0.1, le=100)  # one window of the clock authority
+    latency_model: str = Field(default="fixed", pattern="^(fixed|measured)$")
+    latency: StageLatencyConfig = Field(default_factory=StageLatencyConfig)
+
+
 class RigConfig(StrictModel):
     name: str
     bus: BusConfig = Field(default_factory=BusConfig)
@@ -207,6 +224,7 @@ class RigConfig(StrictModel):
     streamer: StreamerConfig = Field(default_factory=StreamerConfig)
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     drivers: DriverWatchConfig = Field(default_factory=DriverWatchConfig)
+    sim: SimTimeConfig = Field(default_factory=SimTimeConfig)
 
     _source: Path | None = PrivateAttr(default=None)
 

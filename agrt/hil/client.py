@@ -1,23 +1,23 @@
 """The harness side of the bus: one session that records an arm's state and liveliness,
 queries info/control, puts setpoints and e-stops, and streams time-parametrised plans.
 
-Times: ``t_ns`` are bus stamps (wall clock, ``agrt.clock.now_ns``); ``t_rx_ns`` is when a state
+Times: ``t_ns`` are bus stamps (wall clock, ``agrt.timing.now_ns``); ``t_rx_ns`` is when a state
 reached this process, on the same clock. Everything received is kept for the report and plot.
 """
 
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from agrt import timing
 from agrt.bus.messages import ArmState, ControlReply, ControlRequest, DriverInfo, EStop, Setpoint
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config.rig import BusConfig
 from agrt.errors import BusError, DecodeError, DriverError
 
@@ -85,7 +85,7 @@ class ArmClient:
         """First state received after ``after_rx_ns`` (default: now) meeting ``pred``;
         DriverError on timeout."""
         after_rx_ns = now_ns() if after_rx_ns is None else after_rx_ns
-        deadline = time.monotonic() + timeout_s
+        deadline = timing.wall_monotonic_s() + timeout_s
         i = 0
         while True:
             with self._lock:
@@ -93,21 +93,21 @@ class ArmClient:
             for t_rx, st in new:
                 if t_rx >= after_rx_ns and pred(st):
                     return t_rx, st
-            if time.monotonic() > deadline:
+            if timing.wall_monotonic_s() > deadline:
                 last = self.last()
                 got = "no state at all" if last is None else f"mode {last.mode}, faults {last.faults}"
                 raise DriverError(f"arm '{self.arm}': {what} not seen within {timeout_s:.1f} s ({got})")
-            time.sleep(0.001)
+            timing.wall_sleep_s(0.001)
 
     def wait_alive(self, alive: bool, timeout_s: float, after_rx_ns: int = 0) -> int:
         """Receive time of the first liveliness event ``alive`` after ``after_rx_ns``."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        deadline = timing.wall_monotonic_s() + timeout_s
+        while timing.wall_monotonic_s() < deadline:
             with self._lock:
                 hit = [t for t, a in self.alive_events if a == alive and t >= after_rx_ns]
             if hit:
                 return hit[0]
-            time.sleep(0.001)
+            timing.wall_sleep_s(0.001)
         raise DriverError(f"arm '{self.arm}': liveliness token {'appearing' if alive else 'vanishing'} "
                           f"not seen within {timeout_s:.1f} s")
 
@@ -165,7 +165,7 @@ class ArmClient:
             if on_sent is not None:
                 on_sent(t_ns, self.seq, q)
             k += 1
-            time.sleep(max(0.0, (t0_ns + k * 1e9 / rate_hz - now_ns()) / 1e9))
+            timing.wall_sleep_s(max(0.0, (t0_ns + k * 1e9 / rate_hz - now_ns()) / 1e9))
         sent = _to_sent(rows, t0_ns)
         with self._lock:
             self.sent_log.append(sent)

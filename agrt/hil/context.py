@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from agrt.bus.messages import ArmState, DriverInfo
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.config.rig import BusConfig
 from agrt.hil import motion
 from agrt.hil.client import ArmClient, Sent

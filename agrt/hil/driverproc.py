@@ -13,9 +13,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+from agrt import timing
 from agrt.config.load import REPO_ROOT
 from agrt.errors import ConfigError, DriverError
 
@@ -103,10 +103,10 @@ class DriverProcess:
 
 def wait_until(pred, timeout_s: float, what: str, proc: DriverProcess | None = None) -> None:
     """Poll ``pred`` every ms; DriverError naming ``what`` (and a dead driver) on timeout."""
-    deadline = time.monotonic() + timeout_s
+    deadline = timing.wall_monotonic_s() + timeout_s
     while not pred():
         if proc is not None:
             proc.check_alive()
-        if time.monotonic() > deadline:
+        if timing.wall_monotonic_s() > deadline:
             raise DriverError(f"{what} not seen within {timeout_s:.1f} s")
-        time.sleep(0.001)
+        timing.wall_sleep_s(0.001)

@@ -8,11 +8,11 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
-import time
 
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt import timing
+from agrt.timing import now_ns
 from agrt.config.load import REPO_ROOT
 from agrt.errors import DriverError
 from agrt.hil import motion
@@ -98,12 +98,12 @@ def estop(ctx: HilContext, r: ScenarioResult) -> None:
 def _release(ctx: HilContext, r: ScenarioResult) -> None:
     """Release the harness's e-stop and clear the latch (retried: the release travels the bus)."""
     ctx.client.estop(False, "hil estop scenario over")
-    deadline = time.monotonic() + 2.0
+    deadline = timing.wall_monotonic_s() + 2.0
     while True:
         rep = ctx.client.control("clear_fault", "hil estop released")
-        if rep.ok or time.monotonic() > deadline:
+        if rep.ok or timing.wall_monotonic_s() > deadline:
             break
-        time.sleep(0.02)
+        timing.wall_sleep_s(0.02)
     r.require("cleared_after_release", rep.ok and rep.mode in ("holding", "idle"),
               f"clear_fault after release: ok={rep.ok} mode={rep.mode}: {rep.message}")
 

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.errors import AgrtError, DriverError
 from agrt.hil.client import ArmClient
 from agrt.hil.context import HilContext

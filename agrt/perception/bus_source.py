@@ -13,11 +13,11 @@ from __future__ import annotations
 import collections
 import logging
 import threading
-import time
 import weakref
 
 import numpy as np
 
+from agrt import timing
 from agrt.bus.messages import StereoFrameMsg
 from agrt.bus.session import Bus
 from agrt.errors import PerceptionError
@@ -71,7 +71,8 @@ class BusStereoSource(StereoSource):
                            np.array(m.K, dtype=np.float64), float(m.baseline_m)).validate()
 
     def read(self, timeout_s: float) -> StereoFrame:
-        deadline = time.monotonic() + timeout_s
+        clock = timing.current()
+        deadline = clock.monotonic_ns() + int(timeout_s * 1e9)
         with self._cond:
             while True:
                 if self._queue:
@@ -82,10 +83,10 @@ class BusStereoSource(StereoSource):
                         self._last_t_ns = frame.t_exposure_ns
                         return frame
                     self.stale += 1
-                left_s = deadline - time.monotonic()
+                left_s = (deadline - clock.monotonic_ns()) / 1e9
                 if left_s <= 0:
                     raise PerceptionError(self._timeout_text(timeout_s))
-                self._cond.wait(left_s)
+                clock.wait_for(self._cond, lambda: bool(self._queue), left_s)
 
     def _timeout_text(self, timeout_s: float) -> str:
         text = (f"no frame from camera '{self.camera}' for {timeout_s} s (key {self.key}; "

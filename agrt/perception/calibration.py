@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agrt import timing
 from agrt.config.calibration import CalibrationConfig  # re-exported: rig key ``calibration``
 from agrt.config.rig import SphereConfig
 from agrt.errors import PerceptionError
@@ -275,7 +276,7 @@ class CalibrationResult:
     camera: str = ""
     frame_seq: int = -1
     t_exposure_ns: int = 0
-    created_unix_s: float = field(default_factory=time.time)
+    created_unix_s: float = field(default_factory=lambda: timing.wall_ns() / 1e9)  # wall, on any clock
     n_views: int = 1  # frames (neck poses) averaged into T_world_pbase
 
     @property

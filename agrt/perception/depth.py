@@ -36,7 +36,6 @@ import json
 import math
 import os
 import threading
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,7 @@ import numpy as np
 import torch
 from pydantic import Field, ValidationError, model_validator
 
+from agrt import timing
 from agrt.config.load import StrictModel, format_validation_error
 from agrt.errors import ConfigError, PerceptionError, PolicyError
 from agrt.perception.roi import DepthRoi
@@ -136,7 +136,7 @@ def _check_downscale(downscale: int) -> None:
 
 
 def _ms(t0: float) -> float:
-    return (time.perf_counter() - t0) * 1e3
+    return (timing.perf_s() - t0) * 1e3
 
 
 # ---------------------------------------------------------------- OpenCV matchers
@@ -223,7 +223,7 @@ class _OpenCvEstimator(DepthEstimator):
     def estimate(self, frame: StereoFrame, roi: DepthRoi | None = None) -> DepthResult:
         """Depth of ``frame`` at full resolution; with ``roi`` only inside it (see the class)."""
         frame.validate()
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         h, w = frame.shape
         sx = self.scale_for(w)
         sy, nd = sx * self.row_step, self.search_range(frame)
@@ -243,7 +243,7 @@ class _OpenCvEstimator(DepthEstimator):
         except cv2.error as e:  # e.g. a search range wider than the image
             raise PerceptionError(f"camera '{frame.camera}' frame {frame.seq}: {self.kind} matching failed on "
                                   f"{gl.shape[1]}x{gl.shape[0]} with {nd} disparities: {e.err}") from None
-        t1 = time.perf_counter()
+        t1 = timing.perf_s()
         fb_px_m = frame.K[0, 0] / sx * frame.baseline_m  # working-resolution pixels x metres
         dep_w, val_w, disp_w = finish_depth(disp_w, ok, fb_px_m, 1.0, self.min_depth_m, self.max_depth_m)
         disp_w *= np.float32((c1 - ca) / gl.shape[1])  # working -> full-resolution pixels
@@ -270,12 +270,12 @@ class _OpenCvEstimator(DepthEstimator):
 
     def _match(self, gl, gr, nd: int, timings: dict) -> tuple[np.ndarray, np.ndarray]:
         left, right, contrib = self._matcher_pair(nd)
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         disp = left.compute(gl, gr).astype(np.float32) * np.float32(1.0 / DISPARITY_SCALE)  # (h, w)
         timings["match"] = _ms(t0)
         ok = disp > 0
         if right is not None:
-            t1 = time.perf_counter()
+            t1 = timing.perf_s()
             if contrib:  # ximgproc's right matcher returns negated right-view disparities
                 disp_r = -right.compute(gr, gl).astype(np.float32) / DISPARITY_SCALE
             else:
@@ -544,7 +544,7 @@ class TorchStereoEstimator(DepthEstimator):
 
     def __init__(self, path: str | Path, device: str = "auto", min_depth_m: float = 0.3, max_depth_m: float = 2.0,
                  warmup_size_px: tuple[int, int] = WARMUP_SIZE_PX, sanity_check: bool = True):
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         _check_range(min_depth_m, max_depth_m)
         self.sanity_check = sanity_check
         self.warmup_size_px = tuple(warmup_size_px)  # (h, w): the frame size, for a dynamic-size model
@@ -631,16 +631,16 @@ class TorchStereoEstimator(DepthEstimator):
     def estimate(self, frame: StereoFrame, roi: DepthRoi | None = None) -> DepthResult:
         """Depth of the whole frame; ``roi`` is ignored (the network sees the whole pair)."""
         frame.validate()
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         (H, W), max_d = frame.shape, self.metadata.output.max_disparity_px
         left, (hc, wc) = self._fit(frame.left)
         right, _ = self._fit(frame.right)
         lt, rt = self._tensor(left), self._tensor(right)
         timings = {"prepare": _ms(t0)}
-        t1 = time.perf_counter()
+        t1 = timing.perf_s()
         disp = self._run(lt, rt, "inference")[:hc, :wc]  # (hc, wc) model pixels
         timings["infer"] = _ms(t1)
-        t2 = time.perf_counter()
+        t2 = timing.perf_s()
         ok = np.isfinite(disp) & (disp <= max_d)
         disp = np.where(ok, disp, np.float32(0.0))
         if (hc, wc) != (H, W):  # a resized input: back to the frame, disparity in frame pixels

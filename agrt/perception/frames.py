@@ -7,12 +7,13 @@ is the simulator's RGB-D shortcut (``camera.kind: sim_rgbd``), kept for fast exp
 from __future__ import annotations
 
 import abc
-import queue
-import time
+import collections
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from agrt import timing
 from agrt.bus.messages import RgbdFrame
 from agrt.errors import PerceptionError
 from agrt.perception.stereo import StereoFrame, StereoSource
@@ -45,31 +46,28 @@ class RgbdBusInput(FrameInput):
 
     def __init__(self, bus, camera: str):
         self.camera = camera
-        self._q: queue.Queue = queue.Queue(maxsize=2)
+        self._q: collections.deque = collections.deque(maxlen=2)
+        self._cond = threading.Condition()
         bus.subscribe(bus.keys.camera_rgbd(camera), RgbdFrame, self._on)
 
     def _on(self, f: RgbdFrame) -> None:
-        try:
-            self._q.put_nowait(f)
-        except queue.Full:
-            try:
-                self._q.get_nowait()
-            except queue.Empty:
-                pass
-            self._q.put_nowait(f)
+        with self._cond:
+            self._q.append(f)
+            self._cond.notify_all()
 
     def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                f = self._q.get(timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Empty:
-                raise PerceptionError(f"no frame from camera '{self.camera}' for {timeout_s:.2f} s "
-                                      "(camera disconnected or stalled)") from None
-            while not self._q.empty():
-                f = self._q.get_nowait()
-            if f.t_exposure_ns > exposed_after_ns:
-                break
+        clock = timing.current()
+        deadline_s = clock.monotonic_ns() / 1e9 + timeout_s
+        with self._cond:
+            while True:
+                left_s = deadline_s - clock.monotonic_ns() / 1e9
+                if not self._q and (left_s <= 0 or not clock.wait_for(self._cond, lambda: bool(self._q), left_s)):
+                    raise PerceptionError(f"no frame from camera '{self.camera}' for {timeout_s:.2f} s "
+                                          "(camera disconnected or stalled)")
+                f = self._q.pop()
+                self._q.clear()
+                if f.t_exposure_ns > exposed_after_ns:
+                    break
         return FrameData(f.camera, f.seq, f.t_exposure_ns, f.rgb, f.depth_m, f.K,
                          stats={"valid_ratio": float(np.count_nonzero(f.depth_m)) / f.depth_m.size})
 
@@ -84,15 +82,15 @@ class StereoDepthInput(FrameInput):
         self.roi_for = roi_for
 
     def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
-        t0 = time.perf_counter()
-        deadline = time.monotonic() + timeout_s
+        t0 = timing.Clock.perf_s()
+        deadline_s = timing.monotonic_s() + timeout_s
         while True:
-            fr = self.source.read(max(0.0, deadline - time.monotonic())).validate()
+            fr = self.source.read(max(0.0, deadline_s - timing.monotonic_s())).validate()
             if fr.t_exposure_ns > exposed_after_ns:
                 break
-        t1 = time.perf_counter()
+        t1 = timing.Clock.perf_s()
         d = self.estimator.estimate(fr, self.roi_for(fr) if self.roi_for is not None else None)
-        t2 = time.perf_counter()
+        t2 = timing.Clock.perf_s()
         valid = float(np.count_nonzero(d.valid)) / d.valid.size
         stats = {"stereo_wait_ms": (t1 - t0) * 1e3, "depth_ms": (t2 - t1) * 1e3, "valid_ratio": valid}
         return FrameData(fr.camera, fr.seq, fr.t_exposure_ns, fr.left, d.depth_m, fr.K, fr, stats)

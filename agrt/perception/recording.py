@@ -23,13 +23,13 @@ import json
 import logging
 import queue
 import threading
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt import timing
+from agrt.timing import now_ns
 from agrt.errors import PerceptionError
 from agrt.perception.stereo import StereoFrame, StereoSource
 
@@ -137,7 +137,7 @@ class RecordingSource(StereoSource):
         if self._next >= len(self.frames):
             raise RecordingEnded(f"recording {self.path}: ended after {len(self.frames)} frames")
         if self._t0_mono_ns is None:
-            self._t0_mono_ns = time.monotonic_ns()
+            self._t0_mono_ns = timing.monotonic_ns()
             if self.rebase:
                 self._offset_ns = now_ns() - self.frames[0]["t_exposure_ns"]
         i = self._next if self.speed is None else self._due_index(timeout_s)
@@ -147,14 +147,14 @@ class RecordingSource(StereoSource):
 
     def _due_index(self, timeout_s: float) -> int:
         """Newest frame due now (sleeping until the next one is due, up to ``timeout_s``)."""
-        elapsed_rec_ns = (time.monotonic_ns() - self._t0_mono_ns) * self.speed
+        elapsed_rec_ns = (timing.monotonic_ns() - self._t0_mono_ns) * self.speed
         wait_s = (self._rel_ns[self._next] - elapsed_rec_ns) / self.speed / 1e9
         if wait_s > timeout_s:
-            time.sleep(max(timeout_s, 0.0))
+            timing.sleep_s(max(timeout_s, 0.0))
             raise PerceptionError(f"no frame from recording {self.path} (camera '{self.meta['camera']}') "
                                   f"for {timeout_s} s: the next one is due in {wait_s:.3f} s")
         if wait_s > 0:
-            time.sleep(wait_s)
+            timing.sleep_s(wait_s)
             return self._next
         return max(self._next, bisect.bisect_right(self._rel_ns, elapsed_rec_ns) - 1)
 

@@ -6,12 +6,12 @@ same region, from :meth:`WorldCloudBuilder.depth_roi`, bounds the stereo matcher
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from agrt import timing
 from agrt.errors import PerceptionError
 from agrt.perception.cloud import PixelGrid, backproject_in_box, subsample, voxel_downsample
 from agrt.perception.roi import ROI_MARGIN_M, DepthRoi, crop_roi
@@ -110,7 +110,7 @@ class WorldCloudBuilder:
         """``point_filter(points_world (N, 3)) -> keep (N,)``: e.g. removal of points on the
         robots at the exposure time (agrt.perception.robot_filter). Raises QualityGateError
         (a skipped step) when the crop box is out of view or the depth or points are too few."""
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         T_world_pflange = self.fk_neck(q_neck_rad)
         T_world_cam = T_world_pflange @ self.T_pflange_cam
         h, w = depth_m.shape
@@ -123,7 +123,7 @@ class WorldCloudBuilder:
                                                     self.spec.crop_min_m, self.spec.crop_max_m,
                                                     self.z_min_m, self.z_max_m, rows, cols)
         valid_ratio = n_valid / float(max(1, n_px))  # over the pixels that can see the crop box
-        t1 = time.perf_counter()
+        t1 = timing.perf_s()
         if valid_ratio < self.spec.min_valid_ratio:
             raise QualityGateError(
                 f"depth validity {valid_ratio:.1%} (of the {n_px} sampled pixels that can see the crop box) "
@@ -137,7 +137,7 @@ class WorldCloudBuilder:
         pw, cw = self._fuse(t_obs_ns, pw, cw)
         pv, cv = voxel_downsample(pw, cw, self.spec.voxel_size_m)
         pv, cv = subsample(pv, cv, self.spec.max_points, seed=t_obs_ns % (2**32))
-        t2 = time.perf_counter()
+        t2 = timing.perf_s()
         if len(pv) < self.spec.min_points:
             raise QualityGateError(
                 f"only {len(pv)} points left in the crop box after voxelisation; the policy needs "

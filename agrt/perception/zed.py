@@ -25,7 +25,6 @@ import logging
 import math
 import sys
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -33,7 +32,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt import timing
+from agrt.timing import now_ns
 from agrt.errors import ConfigError, PerceptionError
 from agrt.perception.stereo import StereoFrame, StereoSource
 
@@ -317,12 +317,12 @@ class ZedUvcSource(StereoSource):
                 self._cond.notify_all()
 
     def read(self, timeout_s: float) -> StereoFrame:
-        deadline = time.monotonic() + timeout_s
+        deadline = timing.wall_monotonic_s() + timeout_s
         with self._cond:
             while self._raw is None or self._raw[2] == self._taken:
                 if self._failure:
                     raise PerceptionError(self._failure)
-                left_s = deadline - time.monotonic()
+                left_s = deadline - timing.wall_monotonic_s()
                 if left_s <= 0:
                     raise PerceptionError(f"no frame from camera '{self.camera}' for {timeout_s} s "
                                           f"(device {self.device!r}, {self._grabbed} frames so far)")

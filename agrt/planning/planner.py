@@ -8,11 +8,11 @@ holding): nothing of the chunk may move and the caller holds.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from agrt import timing
 from agrt.config.rig import PlannerConfig
 from agrt.planning.checks import StepFailure, first_limit_violation, first_speed_violation
 from agrt.planning.grasp import ee_targets, head_targets, neck_flange_targets
@@ -88,7 +88,7 @@ class MotionPlanner:
                    gripper_m: float | None = None) -> PlanResult:
         """Plan a policy chunk. ``start[role] = (t_ns, q_rad)``: commanded state the plan
         continues from. Step k of the chunk is due at ``t_obs_ns + k * dt_s``."""
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         T = len(Ts_world_obj)
         t_all = t_obs_ns + (np.arange(T) * dt_s * 1e9).astype(np.int64)
         keep = t_all > now_ns + int(self.cfg.step_margin_s * 1e9)
@@ -104,7 +104,7 @@ class MotionPlanner:
         res.dropped_steps = dropped
         res.targets["Ts_world_obj"] = Ts_world_obj[keep]
         res.targets["T_world_obj_step0"] = Ts_world_obj[0]  # the policy's view of "now" at t_obs
-        res.timings_ms["total"] = (time.perf_counter() - t0) * 1e3
+        res.timings_ms["total"] = (timing.perf_s() - t0) * 1e3
         return res
 
     def plan_manip_path(self, t_ns: np.ndarray, Ts_world_ee: np.ndarray, start: dict[str, tuple[int, np.ndarray]],
@@ -124,7 +124,7 @@ class MotionPlanner:
         return self._check_and_package(t_ns, q, start, {r: np.full(len(t_ns), np.nan) for r in start}, {})
 
     def _plan_targets(self, t_ns, Ts_ee, Ts_flange, start, gripper_m) -> PlanResult:
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         K = len(t_ns)
         q_m, k_fail, detail = self._solve(MANIP, Ts_ee, start[MANIP][1], ee=True)
         grip = {MANIP: np.full(K, np.nan if gripper_m is None else gripper_m), NECK: np.full(K, np.nan)}
@@ -141,7 +141,7 @@ class MotionPlanner:
             if k_fail is not None:
                 failures.append(StepFailure(NECK, k_fail, "ik", detail))
                 q_n = self._hold_from(q_n, k_fail, K, start[NECK][1])
-        t1 = time.perf_counter()
+        t1 = timing.perf_s()
         res = self._check_and_package(t_ns, {MANIP: q_m, NECK: q_n}, start, grip, targets, failures)
         res.timings_ms["ik"] = (t1 - t0) * 1e3
         return res
@@ -155,7 +155,7 @@ class MotionPlanner:
         return out
 
     def _check_and_package(self, t_ns, q, start, grip, targets, failures=None) -> PlanResult:
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         failures = list(failures or [])
         dts = {r: np.diff(np.concatenate([[start[r][0]], t_ns])) / 1e9 for r in q}
         for r in q:
@@ -172,7 +172,7 @@ class MotionPlanner:
             failures.append(StepFailure(NECK, *bad))
             q[NECK] = self._hold_from(q[NECK], bad[0], len(t_ns), start[NECK][1])
         reject = self._collision_pass(q, start, failures)
-        timings = {"checks": (time.perf_counter() - t0) * 1e3}
+        timings = {"checks": (timing.perf_s() - t0) * 1e3}
         if reject:
             return PlanResult("reject", str(reject), t_ns, q, grip, targets, failures + [reject], timings)
         outcome = "clip" if failures else "execute"

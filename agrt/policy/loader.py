@@ -33,7 +33,6 @@ import io
 import json
 import os
 import threading
-import time
 import warnings
 import zipfile
 from contextlib import contextmanager
@@ -41,6 +40,7 @@ from pathlib import Path
 
 import torch
 
+from agrt import timing
 from agrt.errors import PolicyError
 from agrt.policy.metadata import (
     METADATA_ENTRY,
@@ -251,7 +251,7 @@ def load_policy(
     ``resample_to_fixed``: for a fixed-shape program, pad/subsample clouds to its point count
     instead of rejecting them (see :meth:`TorchPolicy.predict`).
     """
-    t0 = time.perf_counter()
+    t0 = timing.perf_s()
     path = Path(path)
     kind, meta = inspect_policy(path)
     dev = resolve_device(device)
@@ -260,5 +260,5 @@ def load_policy(
         program, meta, dev, source=str(path), kind=kind, resample_to_fixed=resample_to_fixed
     )
     policy.warm_up()
-    policy.load_ms = (time.perf_counter() - t0) * 1e3
+    policy.load_ms = (timing.perf_s() - t0) * 1e3
     return policy

@@ -7,11 +7,11 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import torch
 
+from agrt import timing
 from agrt.errors import PolicyError
 from agrt.policy.interface import Policy, PolicyOutput
 from agrt.policy.metadata import PolicyMetadata
@@ -143,7 +143,7 @@ class TorchPolicy(Policy):
         return pts[idx]
 
     def _infer(self, pts: np.ndarray, stage: str) -> PolicyOutput:
-        t0 = time.perf_counter()
+        t0 = timing.perf_s()
         try:
             with torch.inference_mode():
                 x = torch.from_numpy(np.array(pts, dtype=np.float32, copy=True)).to(self.device)
@@ -156,7 +156,7 @@ class TorchPolicy(Policy):
                 f"{self.source}: {stage} failed on a cloud of {pts.shape[0]} points: "
                 f"{type(e).__name__}: {e}"
             ) from None
-        self._last_inference_ms = (time.perf_counter() - t0) * 1e3
+        self._last_inference_ms = (timing.perf_s() - t0) * 1e3
         return PolicyOutput(obj_pose9=obj, head_pose9=head, terminate=float(term))
 
     def _unpack(self, raw, stage: str) -> tuple[np.ndarray, np.ndarray, float]:

@@ -175,6 +175,8 @@ class CollisionScene:
         self._stamp = [0] * n  # round in which the shape's fcl pose was last set
         self._stamp_self = [0] * n
         self._rows = {role: self._arm_rows(role) for role in self.arms}
+        self._q_last: dict[str, tuple] = {}  # role -> (arm base version, q) of the poses in its rows
+        self._last_check: tuple[bool, list] | None = None  # (stop_at_first, contacts) at those q
 
     def _arm_rows(self, role: str) -> tuple:
         """(slice of the arm's link shapes, link index per shape or None when 1:1, T_link_shape
@@ -258,21 +260,32 @@ class CollisionScene:
         return self.arms[role]
 
     # ----------------------------------------------------------------- queries
-    def _update(self, q_by_role: dict[str, np.ndarray]) -> None:
-        """World poses (numpy) and AABBs of all arm shapes; their fcl objects go stale."""
-        Ts = self._Ts
+    def _update(self, q_by_role: dict[str, np.ndarray]) -> bool:
+        """World poses (numpy) and AABBs of all arm shapes; their fcl objects go stale. An arm
+        at the q of the last call keeps its poses (a holding arm costs no FK): False when no
+        arm moved since then."""
+        Ts, changed = self._Ts, False
         for role, (sl, link_idx, T_link_shape, buf, attached) in self._rows.items():
             q = q_by_role.get(role)
             if q is None:
                 raise KinematicsError(f"collision check: no joint configuration for arm "
                                       f"'{role}'; arms: {self.roles}")
-            links = self.arms[role].link_poses(q, out=buf)  # (L, 4, 4)
+            arm, last = self.arms[role], self._q_last.get(role)
+            if last is not None and last[0] == arm.base_version and np.array_equal(last[1], q):
+                continue
+            links = arm.link_poses(q, out=buf)  # (L, 4, 4)
+            self._q_last[role] = (arm.base_version, np.array(q, dtype=float))
             np.matmul(links if link_idx is None else links[link_idx], T_link_shape, out=Ts[sl])
             for k, li, T_link_obj in attached:
                 np.matmul(links[li], T_link_obj, out=Ts[k])
+            changed = True
+        if not changed:
+            return False
         self._round += 1
+        self._last_check = None
         np.abs(Ts[:, :3, :3], out=self._absR)
         np.matmul(self._absR, self._h_local, out=self._h_world)
+        return True
 
     def _pair_gaps(self) -> np.ndarray:
         """(P,) AABB separation of every checked pair (<= 0: the boxes overlap), a lower bound
@@ -294,7 +307,8 @@ class CollisionScene:
 
     def check(self, q_by_role: dict[str, np.ndarray], stop_at_first: bool = False) -> list[Contact]:
         """Colliding pairs at ``q_by_role`` ({role: q_rad (dof,)}; every arm needs one)."""
-        self._update(q_by_role)
+        if not self._update(q_by_role) and self._last_check is not None and self._last_check[0] == stop_at_first:
+            return list(self._last_check[1])  # the scene is static: same q, same contacts
         found: dict[tuple[str, str], float] = {}  # one entry per named pair, the deepest
         res = self._res
         for k in np.flatnonzero(self._pair_gaps() <= 0.0).tolist():
@@ -305,7 +319,9 @@ class CollisionScene:
                 self._res = res = fcl.CollisionResult()
                 if stop_at_first:
                     break
-        return [Contact(a, b, d) for (a, b), d in found.items()]
+        contacts = [Contact(a, b, d) for (a, b), d in found.items()]
+        self._last_check = (stop_at_first, contacts)
+        return list(contacts)
 
     def is_free(self, q_by_role: dict[str, np.ndarray]) -> bool:
         return not self.check(q_by_role, stop_at_first=True)

@@ -83,6 +83,7 @@ class ArmKinematics:
         self._apply_limits()
         self.collision_links = [n for n, ln in self.urdf.links.items() if ln.collisions]
         self._T_root_base = self.urdf.T_ancestor_link(self.urdf.root, config.base_link)
+        self.base_version = -1  # bumped by every placement: the link poses of a q change with it
         self.set_T_world_base(np.eye(4) if T_world_base is None else T_world_base)
         self._build_solver()
 
@@ -164,6 +165,7 @@ class ArmKinematics:
         """Place the arm: pose (4, 4) of ``config.base_link`` in world."""
         T = _check_T(T_world_base, "T_world_base")
         self._T_world_base = T.copy()
+        self.base_version += 1
         self.robot.set_T_world_fbase(T @ inv_T(self._T_root_base))
         self.robot.update_kinematics()
         self._q_full = np.array(self.robot.state.q)  # (nq,) free-flyer part fixed here

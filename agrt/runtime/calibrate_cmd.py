@@ -3,11 +3,11 @@ residuals, save the result. Moves nothing: put the neck where it sees the three 
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 
+from agrt import timing
 from agrt.bus.session import Bus
 from agrt.config import load_rig
 from agrt.errors import AgrtError, PerceptionError
@@ -24,13 +24,13 @@ def _live_frame(rig, timeout_s: float):
     with Bus(rig.bus, "tool") as bus:
         peers = PeerWatch(bus, ["neck"], rig.drivers.state_timeout_s)
         src = BusStereoSource(bus, rig.camera.name)
-        deadline = time.monotonic() + timeout_s
-        while "neck" not in peers.states and time.monotonic() < deadline:
-            time.sleep(0.02)
+        deadline = timing.monotonic_s() + timeout_s
+        while "neck" not in peers.states and timing.monotonic_s() < deadline:
+            timing.sleep_s(0.02)
         if "neck" not in peers.states:
             raise AgrtError(f"no state from the neck driver within {timeout_s} s (rig '{rig.name}')")
         frame = src.read(timeout_s)
-        time.sleep(0.05)  # states after the exposure, for interpolation
+        timing.sleep_s(0.05)  # states after the exposure, for interpolation
         t_exp = frame.t_exposure_ns - int(rig.camera.latency_s * 1e9)
         return frame, peers.history["neck"].at(t_exp)
 

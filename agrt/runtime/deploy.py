@@ -5,21 +5,23 @@ from __future__ import annotations
 import asyncio
 import os
 import signal
-import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
+from agrt import timing
 from agrt.bus.session import Bus
 from agrt.config import load_rig
 from agrt.config.load import REPO_ROOT
-from agrt.errors import AgrtError, ConfigError
+from agrt.errors import AgrtError, ClockError, ConfigError
 from agrt.perception.frames import RgbdBusInput, StereoDepthInput
 from agrt.perception.world_cloud import CloudSpec, WorldCloudBuilder, depth_roi_for_frames
 from agrt.planning.planner import NECK, MotionPlanner
 from agrt.policy.loader import load_policy
 from agrt.runtime.assemble import build_arms, build_scene
 from agrt.runtime.episode import EpisodeReport
+from agrt.runtime.latency import LatencyModel
 from agrt.runtime.launcher import ProcessGroup, start_simulators, start_streamer
 from agrt.runtime.loop import Runtime
 from agrt.runtime.peers import PeerWatch
@@ -104,34 +106,71 @@ async def _run_episode(rt: Runtime) -> None:
 def _settle(rt: Runtime, peers: PeerWatch, reason: str, timeout_s: float = 3.0) -> None:
     """Ask the streamer to stop and wait until it reports every arm at rest."""
     rt.command_streamer("stop", reason)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        st = peers.streamer
-        if st is not None and st.mode in ("holding", "fault") and not np.any(np.abs(np.nan_to_num(st.dq_cmd_rad_s)) > 1e-9):
-            return
-        time.sleep(0.02)
+    deadline = timing.monotonic_s() + timeout_s
+    try:
+        while timing.monotonic_s() < deadline:
+            st = peers.streamer
+            if st is not None and st.mode in ("holding", "fault") and not np.any(np.abs(np.nan_to_num(st.dq_cmd_rad_s)) > 1e-9):
+                return
+            timing.sleep_s(0.02)
+    except ClockError:  # simulated time is over: nothing moves any more
+        return
 
 
 def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, run_dir: Path | None,
-           device: str = "auto", say=print, record_observations: bool = False) -> int:
+           device: str = "auto", say=print, record_observations: bool = False, realtime: bool = False,
+           latency_model: str | None = None, latency_ms: dict[str, float] | None = None) -> int:
     """Run one episode; returns the process exit code (0 terminated, 1 aborted, 130 interrupted).
-    ``record_observations`` keeps every policy input and output under ``<run_dir>/observations``."""
+    A dry run is on simulated time unless ``realtime`` (the wall-clock rehearsal); hardware is
+    always on the wall clock. ``latency_model``/``latency_ms`` override the rig's ``sim``
+    section. ``record_observations`` keeps every policy input and output under
+    ``<run_dir>/observations``."""
+    if realtime and not dry_run:
+        raise ConfigError("--realtime applies to --dry-run only (hardware always runs on the wall clock)")
+    sim_time = dry_run and not realtime
+    if not sim_time and (latency_model or latency_ms):
+        raise ConfigError("--latency-model/--latency-ms apply to simulated time only (a dry run without --realtime)")
+    previous = timing.current()
+    if sim_time:
+        from agrt.timing.sim import SimClock
+
+        timing.install(SimClock("runtime"))
+    try:
+        return _deploy(robot, policy_path, rig_path, dry_run, run_dir, device, say, record_observations,
+                       sim_time, latency_model, latency_ms)
+    finally:
+        timing.install(previous)
+
+
+def _deploy(robot, policy_path, rig_path, dry_run, run_dir, device, say, record_observations, sim_time,
+            latency_kind, latency_ms) -> int:
     rig, kin, policy = prepare(robot, policy_path, rig_path, device)
     rig_file = Path(rig_path) if rig_path else REPO_ROOT / "configs" / "rigs" / f"{robot}_yam.yaml"
-    run_dir = run_dir or REPO_ROOT / "runs" / time.strftime(f"%Y%m%d-%H%M%S-{robot}")
+    run_dir = run_dir or REPO_ROOT / "runs" / datetime.now().strftime(f"%Y%m%d-%H%M%S-{robot}")
     run_dir.mkdir(parents=True, exist_ok=True)
+    lat_model = LatencyModel.from_rig(rig.sim, latency_kind, latency_ms) if sim_time else LatencyModel("wall")
     if record_observations:
         from agrt.policy.recording import RecordingPolicy
 
         policy = RecordingPolicy(policy, run_dir / "observations")
     say(f"[agrt] robot {robot}, rig {rig.name}, policy {policy.metadata.name} ({policy_path}), run dir {run_dir}")
+    say(f"[agrt] clock: {timing.current().describe()}" + (f", step {rig.sim.step_ms:g} ms, latency model "
+                                                          f"{lat_model.text()}" if sim_time else ""))
+    if not dry_run:
+        from agrt.runtime.hostcheck import check_host, realtime_host_warning
+
+        warning = realtime_host_warning(check_host())
+        if warning:
+            say(f"[agrt] warning: {warning}")
     group = ProcessGroup(run_dir)
     report = EpisodeReport(robot=robot, rig=rig.name, policy=str(policy_path))
     code = 1
+    if sim_time:
+        timing.current().start_guard = lambda: "; ".join(f"child process {d}" for d in group.dead()) or None
     try:
         if dry_run:
-            start_simulators(group, rig_file, rig.camera.kind)
-        start_streamer(group, rig_file)
+            start_simulators(group, rig_file, rig.camera.kind, sim_time, rig.sim.step_ms)
+        start_streamer(group, rig_file, sim_time)
         planner = MotionPlanner(kin, build_scene(rig, kin), rig.planner, rig.task.T_obj_ee.T(),
                                 rig.perception.T_pflange_head.T())
         threshold = rig.task.termination_threshold or policy.metadata.termination_threshold
@@ -142,9 +181,9 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
             if isinstance(frames, StereoDepthInput):  # depth only where the policy's crop box is seen
                 frames.roi_for = depth_roi_for_frames(builder, peers.history[NECK], rig.camera.latency_s)
             rt = Runtime(rig, policy, planner, builder, bus, peers, report, threshold,
-                         frames, say, make_calibrator(rig, kin, run_dir), make_robot_filter(rig, kin))
+                         frames, say, make_calibrator(rig, kin, run_dir), make_robot_filter(rig, kin), lat_model)
             try:
-                asyncio.run(_run_episode(rt))
+                timing.run_async(_run_episode(rt))
                 report.outcome, report.reason, code = "terminated", "termination flag", 0
             except (asyncio.CancelledError, KeyboardInterrupt):
                 report.outcome, report.reason, code = "interrupted", "interrupted by signal; arms stopped", 130
@@ -155,6 +194,9 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
                 rt.command_streamer("shutdown", "episode end")
     finally:
         group.wait("streamer", 3.0)
+        if sim_time:  # the clock ends the run once the runtime and the streamer have left
+            group.wait("sim_clock", 10.0)
+            report.clock = _clock_summary(run_dir)
         group.stop_all()
         report.save(run_dir / "report.json")
     _print_summary(report, rt if "rt" in locals() else None, say)
@@ -168,9 +210,26 @@ def deploy(robot: str, policy_path: str, rig_path: str | None, dry_run: bool, ru
     return code
 
 
+def _clock_summary(run_dir: Path) -> dict:
+    import json
+
+    from agrt.runtime.launcher import SIM_CLOCK_REPORT
+
+    try:
+        return json.loads((run_dir / SIM_CLOCK_REPORT).read_text())
+    except (OSError, ValueError) as e:
+        return {"error": f"no clock report ({type(e).__name__}: {e})"}
+
+
 def _print_summary(report: EpisodeReport, rt, say) -> None:
     if rt is not None:
-        say("[agrt] latency per stage:\n" + rt.lat.table())
+        say(f"[agrt] latency per stage (model: {rt.latency_model.text()}):\n" + rt.lat.table())
+    c = report.clock
+    if c.get("sim_s"):
+        say(f"[agrt] simulated {c['sim_s']:.1f} s in {c['wall_s']:.1f} s of wall time ({c['sim_per_wall']:.2f}x "
+            f"real time; {c['startup_s']:.1f} s to start); steps held longest by {c.get('held_wall_s', {})}")
+    elif c.get("error"):
+        say(f"[agrt] simulated clock: {c['error']}")
     if report.streamer:
         s = report.streamer
         say(f"[agrt] streamer: {s['clock']}, ticks {s['ticks']}, overruns {s['overruns']}, lateness "

@@ -60,6 +60,8 @@ class EpisodeReport:
     skipped: Counter = field(default_factory=Counter)
     termination_p: list[float] = field(default_factory=list)
     latency: dict = field(default_factory=dict)
+    latency_model: dict = field(default_factory=dict)  # LatencyModel.describe()
+    clock: dict = field(default_factory=dict)  # "wall" or the simulated clock's run summary
     calibration: dict = field(default_factory=dict)
     streamer: dict = field(default_factory=dict)
     chunks: list[ChunkRecord] = field(default_factory=list)

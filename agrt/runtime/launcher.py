@@ -11,8 +11,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+from agrt.timing import wall_monotonic_s
 
 PR_SET_PDEATHSIG = 1
 
@@ -54,10 +55,10 @@ class ProcessGroup:
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
+        deadline = wall_monotonic_s() + timeout_s
         for p in self.procs.values():
             try:
-                p.wait(max(0.1, deadline - time.monotonic()))
+                p.wait(max(0.1, deadline - wall_monotonic_s()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
@@ -70,18 +71,29 @@ class ProcessGroup:
 SIM_STATE_RATE_HZ = 100.0
 
 
-def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str) -> None:
-    """Simulated arms and camera; the camera renders only what the runtime reads (a stereo
-    pair costs two renders, ~50 ms a frame here)."""
+# Participants of simulated time in a dry run; the run ends when the first two have left.
+SIM_PARTICIPANTS = ("runtime", "streamer", "manip", "neck", "camera")
+SIM_CLOCK_REPORT = "clock.json"
+
+
+def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str, sim_time: bool = False,
+                     step_ms: float = 2.0) -> None:
+    """Simulated arms and camera (and, on simulated time, the clock authority); the camera
+    renders only what the runtime reads (a stereo pair costs two renders)."""
     rig = str(rig_path)
+    flag = ["--sim-time"] if sim_time else []
+    if sim_time:
+        group.start("sim_clock", ["drivers.sim_clock", "--rig", rig, "--participants", ",".join(SIM_PARTICIPANTS),
+                                  "--step-ms", str(step_ms), "--end-when-left", "runtime,streamer",
+                                  "--report", str(group.run_dir / SIM_CLOCK_REPORT)])
     for arm in ("manip", "neck"):
         group.start(f"sim_{arm}", ["drivers.sim_arm", "--rig", rig, "--arm", arm,
                                    "--state-rate-hz", str(SIM_STATE_RATE_HZ),
-                                   "--log", str(group.run_dir / f"{arm}.jsonl")])
+                                   "--log", str(group.run_dir / f"{arm}.jsonl"), *flag])
     mode = "rgbd" if camera_kind == "sim_rgbd" else "stereo"
     group.start("sim_camera", ["drivers.sim_camera", "--rig", rig, "--mode", mode,
-                               "--log", str(group.run_dir / "camera.jsonl")])
+                               "--log", str(group.run_dir / "camera.jsonl"), *flag])
 
 
-def start_streamer(group: ProcessGroup, rig_path: Path) -> None:
-    group.start("streamer", ["agrt.streamer", "--rig", str(rig_path)])
+def start_streamer(group: ProcessGroup, rig_path: Path, sim_time: bool = False) -> None:
+    group.start("streamer", ["agrt.streamer", "--rig", str(rig_path), *(["--sim-time"] if sim_time else [])])

@@ -8,19 +8,20 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import time
 
 import numpy as np
 
+from agrt import timing
+
 from agrt.bus.messages import JointPlanMsg, RuntimeStatus, StreamerCommand
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.errors import AgrtError, PerceptionError, PlanningError, PolicyError, SafetyStop
 from agrt.geometry import T_to_pose9, inv_T, rotation_angle
 from agrt.perception.world_cloud import QualityGateError
 from agrt.planning.planner import MANIP, NECK, PlanResult
 from agrt.policy.interface import validate_output
 from agrt.runtime.episode import ChunkRecord, EpisodeReport, State
-from agrt.runtime.latency import LatencyRecorder
+from agrt.runtime.latency import LatencyModel, LatencyRecorder
 from agrt.runtime.pregrasp import home_q, joint_move, pregrasp_targets
 
 log = logging.getLogger("agrt.runtime")
@@ -40,7 +41,8 @@ STATUS_SETTLE_NS = 100_000_000
 
 class Runtime:
     def __init__(self, rig, policy, planner, builder, bus, peers, report: EpisodeReport,
-                 termination_threshold: float, frames, say=print, calibrator=None, robot_filter=None):
+                 termination_threshold: float, frames, say=print, calibrator=None, robot_filter=None,
+                 latency_model: LatencyModel | None = None):
         self.rig, self.policy, self.planner, self.builder = rig, policy, planner, builder
         self.frames = frames  # a FrameInput: colour + depth at an exposure time
         self.calibrator = calibrator  # first-frame world calibration + drift re-check, or None
@@ -50,6 +52,7 @@ class Runtime:
         self.meta = policy.metadata
         self.threshold = termination_threshold
         self.lat = LatencyRecorder({"policy": 1e3 * self.meta.dt_s})
+        self.latency_model = latency_model or LatencyModel("wall")
         self.state = State.CONNECT
         self._plan_id = 0
         self._status_seq = 0
@@ -80,7 +83,7 @@ class Runtime:
     async def _sleep_until(self, t_ns: int) -> None:
         while now_ns() < t_ns:
             self._check_peers()
-            await asyncio.sleep(min(0.02, max(0.0, (t_ns - now_ns()) / 1e9)))
+            await timing.asleep(min(0.02, max(0.0, (t_ns - now_ns()) / 1e9)))
 
     async def _heartbeat(self) -> None:
         while True:
@@ -88,7 +91,21 @@ class Runtime:
             msg = RuntimeStatus(now_ns(), self._status_seq, self.state.value, self.report.reason,
                                 self.lat.medians())
             self._pub_status.put(msg.encode())
-            await asyncio.sleep(0.05)
+            await timing.asleep(0.05)
+
+    async def _compute(self, fn, *args):
+        """``fn(*args)`` in a worker thread: (result, wall ms, process CPU ms)."""
+        t0, c0 = timing.Clock.perf_s(), timing.Clock.cpu_s()
+        res = await asyncio.to_thread(fn, *args)
+        return res, (timing.Clock.perf_s() - t0) * 1e3, (timing.Clock.cpu_s() - c0) * 1e3
+
+    async def _charge(self, stage: str, wall_ms: float, cpu_ms: float) -> None:
+        """Record the stage's latency by the latency model, and let it pass on a simulated clock
+        (on the wall clock it already has)."""
+        ms = self.latency_model.charge_ms(stage, wall_ms, cpu_ms)
+        if self.latency_model.kind != "wall":
+            await timing.asleep(ms / 1e3)
+        self.lat.add(stage, ms)
 
     def _start(self) -> dict[str, tuple[int, np.ndarray]]:
         return {r: self.peers.commanded(r) for r in (MANIP, NECK)}
@@ -134,7 +151,7 @@ class Runtime:
             st = self.peers.streamer
             if st is not None and st.t_ns > t_sent_ns + STATUS_SETTLE_NS and st.stop_reason:
                 raise SafetyStop(f"{kind} motion (plan {plan_id}) interrupted: {st.stop_reason}")
-            await asyncio.sleep(min(0.02, max(0.0, (t_end_ns - now_ns()) / 1e9)))
+            await timing.asleep(min(0.02, max(0.0, (t_end_ns - now_ns()) / 1e9)))
         st = self.peers.streamer
         if st is None or st.plan_id != plan_id:
             raise SafetyStop(f"{kind} motion (plan {plan_id}) was not taken by the streamer (it reports plan "
@@ -152,7 +169,9 @@ class Runtime:
         while True:
             self._check_peers()
             oldest_ns = max(exposed_after_ns, now_ns() - max_age_ns)  # no depth work on old frames
+            c0 = timing.Clock.cpu_s()
             frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s, oldest_ns)
+            frame_cpu_ms = (timing.Clock.cpu_s() - c0) * 1e3
             age = now_ns() - frame.t_exposure_ns
             if frame.seq > self._last_frame_seq and age <= max_age_ns and frame.t_exposure_ns > exposed_after_ns:
                 break
@@ -168,11 +187,10 @@ class Runtime:
         self._gate_head_speed(t_exp)
         if self.calibrator is not None and frame.stereo is not None:
             await asyncio.to_thread(self.calibrator.recheck, frame, q_neck, self._n_frames)
-        t0 = time.perf_counter()
-        obs = await asyncio.to_thread(self.builder.build, t_exp, frame.rgb, frame.depth_m, frame.K, q_neck,
-                                      self._point_filter(t_exp, q_neck))
-        self.lat.add("cloud", (time.perf_counter() - t0) * 1e3)
-        self.lat.add("perception", frame.stats.get("depth_ms", 0.0) + (time.perf_counter() - t0) * 1e3)
+        obs, cloud_ms, cloud_cpu_ms = await self._compute(self.builder.build, t_exp, frame.rgb, frame.depth_m,
+                                                          frame.K, q_neck, self._point_filter(t_exp, q_neck))
+        self.lat.add("cloud", cloud_ms)
+        await self._charge("perception", frame.stats.get("depth_ms", 0.0) + cloud_ms, frame_cpu_ms + cloud_cpu_ms)
         return obs
 
     def _point_filter(self, t_exp: int, q_neck: np.ndarray):
@@ -206,27 +224,25 @@ class Runtime:
                                    f"{g.max_head_speed_m_s} m/s, {g.max_head_rate_rad_s} rad/s)")
 
     async def infer(self, obs):
-        t0 = time.perf_counter()
-        out = await asyncio.to_thread(self.policy.predict, obs.points)
-        self.lat.add("policy", (time.perf_counter() - t0) * 1e3)
+        out, wall_ms, cpu_ms = await self._compute(self.policy.predict, obs.points)
+        await self._charge("policy", wall_ms, cpu_ms)
         self.report.inferences += 1
         validate_output(out, self.meta, np.asarray(self.rig.workspace.min_m), np.asarray(self.rig.workspace.max_m))
         return out
 
     async def plan(self, out, obs, start, now: int | None = None, t_anchor_ns: int | None = None) -> PlanResult:
         """Plan a chunk whose step 0 is due at ``t_anchor_ns`` (default: the observation time)."""
-        t0 = time.perf_counter()
-        res = await asyncio.to_thread(
+        res, wall_ms, cpu_ms = await self._compute(
             self.planner.plan_chunk, out.Ts_world_obj(), out.Ts_head0_head(),
             obs.t_obs_ns if t_anchor_ns is None else t_anchor_ns, self.meta.dt_s,
             now_ns() if now is None else now, obs.T_world_head, start)
-        self.lat.add("planning", (time.perf_counter() - t0) * 1e3)
+        await self._charge("planning", wall_ms, cpu_ms)
         return res
 
     # -- episode ------------------------------------------------------------------------
     async def run(self) -> EpisodeReport:
         hb = asyncio.create_task(self._heartbeat())
-        t_start = time.monotonic()
+        t_start = timing.monotonic_s()
         try:
             await self._connect_and_arm()
             await self._calibrate_world()
@@ -236,11 +252,12 @@ class Runtime:
             await self._motion(t_start)
             self._enter(State.HOLD)
             self.command_streamer("stop", "episode terminated")
-            await asyncio.sleep(0.5)
+            await timing.asleep(0.5)
             self._enter(State.DONE)
         finally:
             hb.cancel()
             self.report.latency = self.lat.summary()
+            self.report.latency_model = self.latency_model.describe()
             if self.peers.streamer is not None:
                 s = self.peers.streamer
                 self.report.streamer = {"clock": s.clock, "lateness_us": s.lateness_us, "ticks": s.ticks,
@@ -251,7 +268,7 @@ class Runtime:
         from agrt.runtime.peers import driver_control, driver_info
 
         self._enter(State.CONNECT)
-        await asyncio.to_thread(self.peers.wait_ready, self.rig.drivers.connect_timeout_s)
+        await self.peers.wait_ready_async(self.rig.drivers.connect_timeout_s)
         for role in (MANIP, NECK):
             info = await asyncio.to_thread(driver_info, self.bus, role)
             want = self.planner.kin[role].config.joint_names
@@ -265,7 +282,7 @@ class Runtime:
         self._enter(State.ARM)
         for role in (MANIP, NECK):
             await asyncio.to_thread(driver_control, self.bus, role, "enable", "episode start")
-        await asyncio.sleep(2 * self.rig.drivers.state_timeout_s)  # states from the enabled drivers
+        await timing.asleep(2 * self.rig.drivers.state_timeout_s)  # states from the enabled drivers
         self.peers.mark_armed()
         self._check_peers()
 
@@ -293,8 +310,8 @@ class Runtime:
 
     async def _frame_after(self, t_ns: int):
         """The first frame exposed after ``t_ns`` (e.g. once the neck is at rest)."""
-        deadline = time.monotonic() + self.rig.drivers.connect_timeout_s
-        while time.monotonic() < deadline:
+        deadline = timing.monotonic_s() + self.rig.drivers.connect_timeout_s
+        while timing.monotonic_s() < deadline:
             self._check_peers()
             frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s)
             if frame.t_exposure_ns > t_ns:
@@ -350,12 +367,12 @@ class Runtime:
         gripper = self.planner.kin[MANIP].config.gripper
         if gripper.kind == "none":
             return
-        deadline = time.monotonic() + timeout_s
+        deadline = timing.monotonic_s() + timeout_s
         last = None  # (monotonic s, width m) of the last sample that moved
         while True:
             self._check_peers()
             w = self.peers.states[MANIP].gripper_m
-            now = time.monotonic()
+            now = timing.monotonic_s()
             if w is not None and w <= gripper.open_width_m - GRIPPER_CLOSED_BY_M:
                 if last is not None and abs(w - last[1]) < GRIPPER_SETTLED_M:
                     if now - last[0] >= GRIPPER_SETTLE_WINDOW_S:
@@ -366,7 +383,7 @@ class Runtime:
                 raise SafetyStop(f"pre-grasp: the gripper did not close within {timeout_s:.1f} s (measured "
                                  f"width {w if w is None else round(w, 4)} m, open {gripper.open_width_m} m); "
                                  "not lifting")
-            await asyncio.sleep(0.02)
+            await timing.asleep(0.02)
 
     async def _motion(self, t_start: float) -> None:
         self._enter(State.MOTION)
@@ -377,9 +394,9 @@ class Runtime:
         while True:
             await self._sleep_until(next_obs_ns)  # let the current chunk run (receding horizon)
             self._check_peers()
-            if time.monotonic() - t_start > task.max_duration_s:
+            if timing.monotonic_s() - t_start > task.max_duration_s:
                 raise SafetyStop(f"episode exceeded max_duration_s = {task.max_duration_s} s without terminating")
-            t_loop = time.perf_counter()
+            t_loop_s = timing.monotonic_s()
             try:
                 obs = await self.observe(exposed_after_ns=last_sent_ns)
                 out = await self.infer(obs)
@@ -425,4 +442,4 @@ class Runtime:
                 if rejections >= task.max_consecutive_rejections:
                     raise PlanningError(f"{rejections} consecutive chunks rejected; last: {res.reason}")
             self.lat.add("obs_to_plan", (now_ns() - obs.t_obs_ns) / 1e6)
-            self.lat.add("loop", (time.perf_counter() - t_loop) * 1e3)
+            self.lat.add("loop", (timing.monotonic_s() - t_loop_s) * 1e3)

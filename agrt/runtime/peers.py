@@ -7,13 +7,13 @@ stuck ones. Either problem sets ``fatal`` with a reason, and the loop stops moti
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 
 from agrt.bus.messages import ArmState, ControlReply, ControlRequest, DriverInfo, StreamerStatus
 from agrt.bus.session import Bus
-from agrt.clock import now_ns
+from agrt import timing
+from agrt.timing import now_ns
 from agrt.errors import BusError, DecodeError, DriverError
 from agrt.perception.state_history import JointStateHistory
 
@@ -68,15 +68,26 @@ class PeerWatch:
             elif name in self._seen_alive and self.fatal is None:
                 self.fatal = f"{name} process disappeared (liveliness token lost)"
 
+    def _missing(self) -> list[str]:
+        return [r for r in self.roles if r not in self.states] + ([] if self.streamer is not None else ["streamer"])
+
     def wait_ready(self, timeout_s: float) -> None:
         """Block until every driver and the streamer are alive and publishing."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            missing = [r for r in self.roles if r not in self.states]
-            missing += [] if self.streamer is not None else ["streamer"]
-            if not missing:
-                return
-            time.sleep(0.02)
+        deadline = timing.monotonic_s() + timeout_s
+        while (missing := self._missing()) and timing.monotonic_s() < deadline:
+            timing.sleep_s(0.02)
+        if missing:
+            self._not_ready(missing, timeout_s)
+
+    async def wait_ready_async(self, timeout_s: float) -> None:
+        """``wait_ready`` in the event loop (on its clock)."""
+        deadline = timing.monotonic_s() + timeout_s
+        while (missing := self._missing()) and timing.monotonic_s() < deadline:
+            await timing.asleep(0.02)
+        if missing:
+            self._not_ready(missing, timeout_s)
+
+    def _not_ready(self, missing: list[str], timeout_s: float) -> None:
         raise DriverError(f"no state from {missing} within {timeout_s:.1f} s; are the drivers/streamer running "
                           f"on bus rig '{self.bus.cfg.rig_id}' port {self.bus.cfg.base_port}?")
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agrt.clock import now_ns
+from agrt.timing import now_ns
 from agrt.errors import ConfigError, PlanningError
 from agrt.geometry import interpolate_T, make_T
 from agrt.planning.planner import MANIP, NECK, MotionPlanner, PlanResult

@@ -203,3 +203,19 @@ def command_limit_violations(log: dict, robot_cfg, window_s: float = 0.01, tol: 
                        f"t = {t[k] - t[0]:.3f} s (seq {log['seq'][k]}, {log['src'][k]}), "
                        f"{int(over.sum())} sample(s) over")
     return out
+
+
+COMMAND_LOGS = ("manip.jsonl", "neck.jsonl")
+
+
+def command_log_digest(run_dir: Path) -> str:
+    """SHA-256 (hex, 16 chars) of the simulated drivers' command logs of a run, in a fixed
+    order: equal digests mean the arms were commanded identically, tick by tick."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in COMMAND_LOGS:
+        p = Path(run_dir) / name
+        h.update(name.encode())
+        h.update(p.read_bytes() if p.is_file() else b"<missing>")
+    return h.hexdigest()[:16]

@@ -6,10 +6,11 @@ import argparse
 import logging
 import sys
 
+from agrt import timing
 from agrt.signals import set_on_signals
 from agrt.bus.session import Bus
 from agrt.config import load_rig
-from agrt.errors import AgrtError
+from agrt.errors import AgrtError, ClockEnded
 from agrt.runtime.assemble import build_arms, build_scene
 from agrt.streamer.process import Streamer
 
@@ -21,7 +22,10 @@ def main(argv=None) -> int:
                     help="after the runtime disappears, hold this long at rest, then exit")
     ap.add_argument("--state-timeout-s", type=float, default=15.0)
     ap.add_argument("--log-level", default="INFO")
+    ap.add_argument("--sim-time", action="store_true",
+                    help="run on the simulated clock (lockstep with drivers.sim_clock; participant 'streamer')")
     a = ap.parse_args(argv)
+    timing.install_from_args("streamer", a.sim_time)
     logging.basicConfig(level=a.log_level, format="%(asctime)s streamer %(levelname)s %(message)s")
     try:
         rig = load_rig(a.rig)
@@ -37,6 +41,8 @@ def main(argv=None) -> int:
         try:
             s.wait_for_states(a.state_timeout_s)
             s.run()
+        except ClockEnded:
+            return 0
         except AgrtError as e:
             print(f"streamer: {e}", file=sys.stderr)
             return 1

@@ -1,8 +1,8 @@
-"""The servo clock of the setpoint streamer (DESIGN §2, facts/apis.md §5).
+"""Realtime scheduling and lateness statistics of the setpoint streamer (DESIGN §2, facts/apis.md §5).
 
-asyncio timers are ~1 ms coarse, so the streamer's loop uses absolute monotonic deadlines, a
-``time.sleep`` until shortly before each deadline and a busy-spin for the rest. Run it in its own
-process, in a thread that called :func:`try_realtime`.
+The streamer's fixed-rate loop itself is :class:`agrt.timing.rate.RateLoop` (absolute deadlines
+on the installed clock; on the wall clock a sleep until shortly before each deadline and a
+busy-spin for the rest). Run it in its own process, in a thread that called :func:`try_realtime`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
-import time
 
 import numpy as np
 
@@ -18,52 +17,6 @@ from agrt.errors import ConfigError
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
-
-
-class PeriodicClock:
-    """Fixed-rate ticks on absolute deadlines (``time.monotonic_ns``).
-
-    ``wait()`` sleeps until ``deadline - spin_s``, spins to the deadline and returns how late the
-    tick is (ns). A tick late by a full period or more does not cause a burst of catch-up ticks:
-    the clock skips to the next future deadline on the same grid and counts the skipped ticks in
-    ``overruns``.
-    """
-
-    def __init__(self, rate_hz: float, spin_s: float = 0.0004) -> None:
-        if not (np.isfinite(rate_hz) and rate_hz > 0):
-            raise ConfigError(f"PeriodicClock rate_hz must be > 0, got {rate_hz}")
-        if not (np.isfinite(spin_s) and spin_s >= 0):
-            raise ConfigError(f"PeriodicClock spin_s must be >= 0 s, got {spin_s}")
-        self.period_ns = int(round(1e9 / rate_hz))
-        self.spin_ns = int(round(spin_s * 1e9))
-        self.overruns = 0  # ticks skipped because the loop was late by >= one period
-        self.ticks = 0
-        self.deadline_ns: int | None = None  # deadline of the tick just returned (monotonic)
-        self._next_ns: int | None = None
-
-    def start(self, first_deadline_ns: int | None = None) -> None:
-        """Anchor the grid: the first tick is due one period from now (or at the given time)."""
-        now = time.monotonic_ns()
-        self._next_ns = now + self.period_ns if first_deadline_ns is None else first_deadline_ns
-
-    def wait(self) -> int:
-        """Block until the next deadline; return its lateness in ns (>= 0)."""
-        if self._next_ns is None:
-            self.start()
-        deadline = self._next_ns
-        sleep_ns = deadline - self.spin_ns - time.monotonic_ns()
-        if sleep_ns > 0:
-            time.sleep(sleep_ns * 1e-9)
-        now = time.monotonic_ns()
-        while now < deadline:
-            now = time.monotonic_ns()
-        late_ns = now - deadline
-        skipped = late_ns // self.period_ns
-        self.overruns += skipped
-        self._next_ns = deadline + (skipped + 1) * self.period_ns
-        self.deadline_ns = deadline
-        self.ticks += 1
-        return late_ns
 
 
 def _mlockall() -> str:

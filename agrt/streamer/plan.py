@@ -1,6 +1,6 @@
 """A time-stamped joint plan for one arm: what the planner hands to the setpoint streamer.
 
-Times are absolute, in the bus time base (``agrt.clock.now_ns``, ns since the epoch), so a plan
+Times are absolute, in the bus time base (``agrt.timing.now_ns``, ns since the epoch), so a plan
 computed from an observation at ``t_obs`` keeps meaning "be here at t_obs + k * dt" however late
 it arrives. The streamer drops the waypoints that are already in the past.
 """

@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections import deque
 
 import numpy as np
 
 from agrt.bus.messages import ArmState, EStop, JointPlanMsg, Setpoint, StreamerCommand, StreamerStatus
-from agrt.clock import now_ns
+from agrt import timing
 from agrt.errors import AgrtError
-from agrt.streamer.clock import LatenessStats, PeriodicClock, try_realtime
+from agrt.streamer.clock import LatenessStats, try_realtime
+from agrt.timing import now_ns
+from agrt.timing.rate import RateLoop
 from agrt.streamer.plan import JointPlan
 from agrt.streamer.tracker import RuckigTracker
 
@@ -281,9 +282,9 @@ class Streamer:
         return ""
 
     def wait_for_states(self, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and set(self.q_meas) != set(self.roles):
-            time.sleep(0.01)
+        deadline_s = timing.monotonic_s() + timeout_s
+        while timing.monotonic_s() < deadline_s and set(self.q_meas) != set(self.roles):
+            timing.sleep_s(0.01)
             self._poll_states()
         missing = set(self.roles) - set(self.q_meas)
         if missing:
@@ -292,14 +293,19 @@ class Streamer:
             self.trackers[r].reset(self.q_meas[r])
 
     def run(self) -> None:
-        self.clock_desc = try_realtime(self.cfg.realtime_priority) if self.cfg.realtime_priority else "SCHED_OTHER"
+        if timing.current().simulated:  # no realtime scheduling: the clock waits for every participant
+            self.clock_desc = timing.current().describe()
+        elif self.cfg.realtime_priority:
+            self.clock_desc = try_realtime(self.cfg.realtime_priority)
+        else:
+            self.clock_desc = "SCHED_OTHER"
         log.info("streamer clock: %s at %.0f Hz", self.clock_desc, self.cfg.rate_hz)
-        self.clock = PeriodicClock(self.cfg.rate_hz, self.cfg.spin_s)
-        self.clock.start()
+        self.clock = RateLoop(self.cfg.rate_hz, self.cfg.spin_s)
+        self.clock.start(timing.monotonic_ns() + self.clock.period_ns)
         overruns = 0
         while True:
-            late = self.clock.wait()
-            self.stats.add(late, self.clock.overruns - overruns)
+            self.clock.wait()
+            self.stats.add(self.clock.last_late_ns, self.clock.overruns - overruns)
             overruns = self.clock.overruns
             t_ns = now_ns()
             self._poll_states()

@@ -24,11 +24,11 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
-import time
 from typing import Iterable
 
 import can
 
+from agrt import timing
 from agrt.signals import set_on_signals
 from agrt.errors import DriverError
 from drivers import damiao as dm
@@ -43,7 +43,7 @@ class DamiaoBus:
 
     def __init__(self, channel: str, motors: Iterable[tuple[int, str, float]], *, interface: str = "virtual",
                  port: int | None = None, timeout_s: float = 0.4, q_limits_rad: dict | None = None):
-        t = time.monotonic()
+        t = timing.wall_monotonic_s()
         self.motors = {cid: SimMotor(cid, tn, q0, timeout_s=timeout_s, t_s=t,
                                      q_limits_rad=(q_limits_rad or {}).get(cid)) for cid, tn, q0 in motors}
         self.channel, self.interface = channel, interface
@@ -83,7 +83,7 @@ class DamiaoBus:
 
     def snapshot(self) -> dict[int, tuple[float, float, int, bool]]:
         """``{can_id: (p_rad, v_rad_s, status, enabled)}`` at this moment (physics advanced)."""
-        t = time.monotonic()
+        t = timing.wall_monotonic_s()
         with self._lock:
             out = {}
             for cid, m in self.motors.items():
@@ -112,7 +112,7 @@ class DamiaoBus:
                 if self._stop.is_set():
                     return
                 raise
-            t = time.monotonic()
+            t = timing.wall_monotonic_s()
             reply = None
             with self._lock:
                 if msg is not None and not msg.is_extended_id and msg.arbitration_id in by_cmd_id:

@@ -30,11 +30,11 @@ import socket
 import struct
 import sys
 import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from agrt import timing
 from agrt.errors import DriverError
 from drivers.fakes import ur_rtde_proto as P
 from drivers.fakes.ur_robotiq import FakeRobotiq
@@ -102,7 +102,7 @@ class FakeURController:
         self.q = np.zeros(6) if q0_rad is None else np.array(q0_rad, dtype=float)
         self.qd = np.zeros(6)
         self._target: np.ndarray | None = None
-        self._t_phys = self._t0 = time.monotonic()
+        self._t_phys = self._t0 = timing.wall_monotonic_s()
         self.robot_mode, self.safety_mode, self.runtime_state = RUNNING, NORMAL, STOPPED
         self._t_safety = 0.0
         self.out_int = [0] * 48
@@ -168,13 +168,13 @@ class FakeURController:
 
     def _safety_stop(self, mode: int, runtime: int) -> None:
         self._advance()
-        self.safety_mode, self._t_safety = mode, time.monotonic()
+        self.safety_mode, self._t_safety = mode, timing.wall_monotonic_s()
         self.runtime_state, self._target, self.out_int[0] = runtime, None, 0
 
     # ------------------------------------------------------------------ arm model
     def _advance(self) -> None:
         """Integrate the joints to now (under the lock), in steps of at most 2 ms."""
-        t = time.monotonic()
+        t = timing.wall_monotonic_s()
         dt_total, self._t_phys = t - self._t_phys, t
         if self._target is None or dt_total <= 0:
             self.qd = np.zeros(6)
@@ -200,7 +200,7 @@ class FakeURController:
             self._advance()
             q, qd = self.q.copy(), self.qd.copy()
             status = (1 if self.robot_mode in (4, 5, 7) else 0) | (2 if self.runtime_state == PLAYING else 0)
-            values = {"timestamp": time.monotonic() - self._t0, "actual_q": q, "target_q": q, "actual_qd": qd,
+            values = {"timestamp": timing.wall_monotonic_s() - self._t0, "actual_q": q, "target_q": q, "actual_qd": qd,
                       "target_qd": qd, "actual_current": 0.5 * qd, "robot_mode": self.robot_mode,
                       "safety_mode": self.safety_mode, "safety_status": self.safety_mode,
                       "safety_status_bits": SAFETY_BITS.get(self.safety_mode, 0), "runtime_state": self.runtime_state,
@@ -230,7 +230,7 @@ class FakeURController:
             self._advance()
             ok = self.moving_allowed()
             if cmd == SERVOJ:
-                self.servoj.append(ServoJ(time.monotonic(), np.array(d[:6]), d[8], d[9], d[10], self.q.copy(),
+                self.servoj.append(ServoJ(timing.wall_monotonic_s(), np.array(d[:6]), d[8], d[9], d[10], self.q.copy(),
                                           self.qd.copy(), ok))
                 if ok:
                     self._target = np.array(d[:6])
@@ -239,7 +239,7 @@ class FakeURController:
                 if self.runtime_state == PLAYING:
                     self.out_int[0] = 1
                 return
-            self.commands.append((time.monotonic(), cmd))
+            self.commands.append((timing.wall_monotonic_s(), cmd))
             if not ok or cmd in RT_COMMANDS:
                 return
             if cmd == STOP_SCRIPT:
@@ -275,7 +275,7 @@ class FakeURController:
         if line == "unlock protective stop":
             if self.safety_mode != PROTECTIVE_STOP:
                 return "Cannot unlock protective stop, robot is not protective stopped"
-            if time.monotonic() - self._t_safety < self.unlock_delay_s:
+            if timing.wall_monotonic_s() - self._t_safety < self.unlock_delay_s:
                 return "Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective stop before unlocking"
             self.safety_mode = NORMAL
             return "Protective stop releasing"
@@ -357,7 +357,7 @@ class RtdeSession:
 
     def _stream(self) -> None:
         period = 1.0 / max(1.0, min(self.frequency_hz, 500.0))
-        t_next = time.monotonic()
+        t_next = timing.wall_monotonic_s()
         while not self._stop.is_set():
             if self._streaming.is_set() and not self.ctrl.frozen:
                 try:
@@ -365,11 +365,11 @@ class RtdeSession:
                 except OSError:
                     return
             t_next += period
-            delay = t_next - time.monotonic()
+            delay = t_next - timing.wall_monotonic_s()
             if delay > 0:
-                time.sleep(delay)
+                timing.wall_sleep_s(delay)
             else:
-                t_next = time.monotonic()  # fell behind: do not burst
+                t_next = timing.wall_monotonic_s()  # fell behind: do not burst
 
     def stop(self) -> None:
         self._stop.set()

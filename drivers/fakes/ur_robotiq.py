@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 
+from agrt import timing
 from drivers.fakes.ur_servers import read_lines
 
 STROKE_M = 0.085
@@ -28,7 +28,7 @@ class FakeRobotiq:
         self.activate_s = activate_s
         self.vars = {"ACT": 0, "GTO": 0, "PRE": pos0, "SPE": 255, "FOR": 150, "STA": 0, "OBJ": 0, "FLT": 0}
         self._pos = float(pos0)
-        self._t = time.monotonic()
+        self._t = timing.wall_monotonic_s()
         self._t_act: float | None = None
         self._lock = threading.Lock()
         self.log: list[tuple[float, str]] = []  # (monotonic s, line) of every command received
@@ -44,7 +44,7 @@ class FakeRobotiq:
 
     def command(self, line: str) -> str:
         with self._lock:
-            self.log.append((time.monotonic(), line))
+            self.log.append((timing.wall_monotonic_s(), line))
             self._advance()
             parts = line.split()
             if len(parts) == 2 and parts[0] == "GET" and (parts[1] in self.vars or parts[1] == "POS"):
@@ -65,14 +65,14 @@ class FakeRobotiq:
         elif key == "ACT":
             self.vars["ACT"] = value
             if value and self.vars["STA"] == 0:
-                self.vars["STA"], self._t_act = 1, time.monotonic()
+                self.vars["STA"], self._t_act = 1, timing.wall_monotonic_s()
             elif not value:
                 self.vars.update(STA=0, GTO=0)
         else:
             self.vars[key] = value
 
     def _advance(self) -> None:
-        t = time.monotonic()
+        t = timing.wall_monotonic_s()
         dt, self._t = t - self._t, t
         v = self.vars
         if v["STA"] == 1 and t - self._t_act >= self.activate_s:

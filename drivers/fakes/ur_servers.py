@@ -11,8 +11,9 @@ from __future__ import annotations
 import logging
 import socket
 import threading
-import time
 from typing import TYPE_CHECKING, Callable
+
+from agrt import timing
 
 if TYPE_CHECKING:
     from drivers.fakes.ur_controller import FakeURController
@@ -109,7 +110,7 @@ def script_handler(ctrl: "FakeURController", quiet_s: float = 0.05) -> Callable[
             chunk = sock.recv(65536)
             if not chunk:
                 return
-            t = time.monotonic()
+            t = timing.wall_monotonic_s()
             ctrl.script_bytes(chunk, new_script=t - t_last > quiet_s)
             t_last = t
     return handle

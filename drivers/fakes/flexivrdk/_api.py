@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import enum
 import re
-import time
 from types import SimpleNamespace
+
+from agrt import timing
 
 from ._sim import DOF, TAU_MAX, World
 
@@ -104,7 +105,7 @@ def _robot_class(ns: dict, world: World, version: str, v2x: bool, v21: bool) -> 
         _check_serial(robot_sn, v21)
         sim = world.robots.get(robot_sn)
         if sim is None:
-            time.sleep(world.connect_timeout_s)
+            timing.wall_sleep_s(world.connect_timeout_s)
             raise RuntimeError(f"[flexiv::rdk::Robot] Failed to connect to robot [{robot_sn}]: no robot with "
                                "this serial number answered within the timeout")
         self._sim, self._lite = sim, lite
@@ -116,7 +117,7 @@ def _robot_class(ns: dict, world: World, version: str, v2x: bool, v21: bool) -> 
     def states(self):
         q, dq, tau = self._sim.measure()
         st = RobotStates()
-        t = time.time_ns()
+        t = timing.wall_ns()
         st.q, st.theta, st.dq, st.dtheta, st.tau = q.tolist(), q.tolist(), dq.tolist(), dq.tolist(), tau.tolist()
         st.tau_ext, st.tau_dot = [0.0] * DOF, [0.0] * DOF
         st.timestamp = (t // 1_000_000_000, t % 1_000_000_000)
@@ -205,20 +206,20 @@ def _gripper_class(ns: dict, v21: bool) -> type:
                 if not g.min_width_m <= width <= g.max_width_m or not g.min_vel_m_s <= velocity <= g.max_vel_m_s:
                     raise ValueError(f"[flexiv::rdk::Gripper] Move: width {width} m or velocity {velocity} m/s "
                                      "outside the gripper's range")
-                g.advance(time.monotonic())
+                g.advance(timing.wall_monotonic_s())
                 g.target_m, g.vel_m_s = float(width), float(velocity)
 
         def _stop(self) -> None:
             with self._sim.lock:
                 g = self._g("Stop")
                 self._sim.log_call("Gripper.Stop")
-                g.advance(time.monotonic())
+                g.advance(timing.wall_monotonic_s())
                 g.target_m = None
 
         def _states(self):
             with self._sim.lock:
                 g = self._sim.gripper
-                g.advance(time.monotonic())
+                g.advance(timing.wall_monotonic_s())
                 st = GripperStates()
                 st.width, st.is_moving = g.width_m, g.moving
                 return st

@@ -20,10 +20,11 @@ from __future__ import annotations
 import json
 import os
 import threading
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from agrt import timing
 
 DOF = 7
 # Rizon 4 software limits (facts/drivers.md §1.5): rad, rad/s, Nm.
@@ -53,7 +54,7 @@ class SimGripper:
     enabled: str | None = None  # name of the enabled gripper
     target_m: float | None = None
     vel_m_s: float = 0.0
-    t_last: float = field(default_factory=time.monotonic)
+    t_last: float = field(default_factory=timing.wall_monotonic_s)
 
     def advance(self, now: float) -> None:
         dt, self.t_last = now - self.t_last, now
@@ -97,7 +98,7 @@ class SimRobot:
         self.calls: list[tuple[int, str, tuple]] = []
         self.clients = 0
         self.lock = threading.RLock()
-        self._t_last = time.monotonic()
+        self._t_last = timing.wall_monotonic_s()
         self._record = open(record_path, "a", buffering=1) if record_path else None
 
     # ------------------------------------------------------------------ injection (tests)
@@ -133,7 +134,7 @@ class SimRobot:
                 return 7 if self.fault[0] == "critical" else 6
             if not self.servo_on:
                 return 4  # NOT_ENABLED / NOT_SERVO_ON
-            if time.monotonic() < self.t_operational:
+            if timing.wall_monotonic_s() < self.t_operational:
                 return 5  # RELEASING_BRAKE
             return 1 if self.auto_mode else 10  # READY / IN_MANUAL_MODE
 
@@ -148,7 +149,7 @@ class SimRobot:
 
     def log_call(self, name: str, *args) -> None:
         with self.lock:
-            t = time.time_ns()
+            t = timing.wall_ns()
             self.calls.append((t, name, args))
             if self._record is not None:
                 self._record.write(json.dumps({"t_ns": t, "call": name, "args": [repr(a) for a in args],
@@ -163,7 +164,7 @@ class SimRobot:
             if self.fault is not None:
                 raise RuntimeError("[flexiv::rdk::Robot] Enable: robot is in fault state; clear the fault first")
             if not self.servo_on:
-                self.servo_on, self.t_operational = True, time.monotonic() + self.brake_release_s
+                self.servo_on, self.t_operational = True, timing.wall_monotonic_s() + self.brake_release_s
 
     def clear_fault(self, timeout_s: float) -> bool:
         self.log_call("ClearFault", timeout_s)
@@ -171,7 +172,7 @@ class SimRobot:
             if self.fault is None:
                 return True
             clearable = self.fault[2] and not self.estop
-        time.sleep(min(float(timeout_s), self.clear_fault_s))
+        timing.wall_sleep_s(min(float(timeout_s), self.clear_fault_s))
         with self.lock:
             if clearable:
                 self.fault = None
@@ -189,7 +190,7 @@ class SimRobot:
 
     def send_joint_position(self, q_d, dq_d, dq_max, ddq_max) -> None:
         if self.send_delay_s:
-            time.sleep(self.send_delay_s)
+            timing.wall_sleep_s(self.send_delay_s)
         vec = [np.asarray(x, dtype=float) for x in (q_d, dq_d, dq_max, ddq_max)]
         for name, x in zip(("positions", "velocities", "max_vel", "max_acc"), vec):
             if x.shape != (DOF,) or not np.all(np.isfinite(x)):
@@ -203,10 +204,10 @@ class SimRobot:
                 raise RuntimeError("[flexiv::rdk::Robot] SendJointPosition: robot is not operational")
             self._advance()
             g = self.gripper
-            self.sent.append({"t_ns": time.time_ns(), "q_d": vec[0], "dq_d": vec[1], "dq_max": vec[2],
+            self.sent.append({"t_ns": timing.wall_ns(), "q_d": vec[0], "dq_d": vec[1], "dq_max": vec[2],
                               "ddq_max": vec[3], "q": self.q.copy(), "dq": self.dq.copy(),
                               "gripper_target": g.target_m, "gripper_width": g.width_m})
-            self.target = (*vec, time.monotonic())
+            self.target = (*vec, timing.wall_monotonic_s())
 
     def stop(self) -> None:
         """Decelerate to rest within the last command's acceleration bound, then IDLE (blocks)."""
@@ -219,12 +220,12 @@ class SimRobot:
                     self.mode, self.target = 1, None
                     return
                 _, _, vmax, amax, _ = self.target
-                self.target = (self.q.copy(), np.zeros(DOF), vmax, amax, time.monotonic())
-            time.sleep(0.002)
+                self.target = (self.q.copy(), np.zeros(DOF), vmax, amax, timing.wall_monotonic_s())
+            timing.wall_sleep_s(0.002)
 
     # ------------------------------------------------------------------ motion
     def _advance(self) -> None:
-        now = time.monotonic()
+        now = timing.wall_monotonic_s()
         self.gripper.advance(now)
         dt_total, self._t_last = now - self._t_last, now
         if self.target is None or self.mode != 6 or not self.servo_on:
