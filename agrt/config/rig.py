@@ -202,7 +202,9 @@ class StageLatencyConfig(StrictModel):
 class SimTimeConfig(StrictModel):
     """Simulated time (dry runs and ``agrt eval``): lockstep step and the latency model."""
 
-    step_ms: float = Field(default=2.0, ge=0.1, le=100)  # one window of the clock authority
+    # One window of the clock authority: messages take one window from sender to receiver. 10 ms:
+    # 1.4x faster than 2 ms here (tools/bench_sim.py), and the arms still track exactly.
+    step_ms: float = Field(default=10.0, ge=0.1, le=100)
     latency_model: str = Field(default="fixed", pattern="^(fixed|measured)$")
     latency: StageLatencyConfig = Field(default_factory=StageLatencyConfig)
 
