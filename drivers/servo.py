@@ -1,8 +1,9 @@
 """The servo loop's building blocks (DESIGN §5): contract parameters, the per-tick command,
 the fixed-rate loop, the jerk-limited stop ramp, and ``serve`` for a driver process.
 
-``RateLoop`` (:mod:`agrt.timing.rate`, shared with the streamer) ticks on the installed clock's
-deadlines (sleep-then-spin and SCHED_FIFO on the wall clock); ``StopRamp`` decelerates within the acceleration and jerk limits and rests.
+``RateLoop`` (:mod:`agrt.timing.rate`) ticks on the installed clock's deadlines (sleep-then-spin
+and SCHED_FIFO on the wall clock); ``StopRamp`` (:mod:`agrt.timing.stop`) decelerates within the
+acceleration and jerk limits and rests. Both are shared with the streamer.
 :class:`drivers.base.DriverBase` ties them to the hardware hooks; all names here are also
 importable from ``drivers.base``.
 """
@@ -18,11 +19,11 @@ from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-import ruckig
 
 from agrt import timing
 from agrt.signals import set_on_signals
 from agrt.timing.rate import RateLoop  # noqa: F401  (re-exported)
+from agrt.timing.stop import StopRamp  # noqa: F401  (re-exported)
 from agrt.errors import DriverError
 
 if TYPE_CHECKING:
@@ -77,62 +78,6 @@ class Command:
     tick: int = 0  # index on the loop's schedule
     t_ns: int = 0  # scheduled time of the tick (bus time base)
     t_setpoint_ns: int = 0  # t_ns of the setpoint sampled (t_ns - t_setpoint_ns: extrapolated); 0 if none
-
-
-class StopRamp:
-    """Jerk-limited deceleration to zero velocity (ruckig velocity interface, phase-synchronised:
-    the joints' velocities stay proportional, so the stop stays on the path's tangent), then rest.
-    Falls back to a per-joint constant-deceleration ramp if ruckig refuses the input."""
-
-    def __init__(self, dof: int, period_s: float, v_max, a_max, j_max):
-        self.period_s = period_s
-        self.a_max = np.asarray(a_max, dtype=float)
-        self._otg = ruckig.Ruckig(dof, period_s)
-        self._inp = inp = ruckig.InputParameter(dof)
-        self._out = ruckig.OutputParameter(dof)
-        inp.control_interface = ruckig.ControlInterface.Velocity
-        inp.synchronization = ruckig.Synchronization.Phase  # proportional profiles (Time if impossible)
-        inp.max_velocity, inp.max_acceleration = list(v_max), list(a_max)
-        inp.max_jerk = list(j_max)
-        inp.target_velocity = inp.target_acceleration = [0.0] * dof
-        self.active = False
-        self._fallback = False
-        self._state = (np.zeros(dof),) * 3
-
-    def start(self, q, dq, ddq) -> None:
-        ddq = np.clip(ddq, -self.a_max, self.a_max)
-        self._inp.current_position, self._inp.current_velocity = list(q), list(dq)
-        self._inp.current_acceleration = list(ddq)
-        self._state = (np.array(q, dtype=float), np.array(dq, dtype=float), ddq)
-        self.active, self._fallback = True, False
-
-    def cancel(self) -> None:
-        self.active = False
-
-    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """(q, dq, ddq, done) one period later; after ``done`` the ramp is inactive."""
-        if not self._fallback:
-            try:
-                res = self._otg.update(self._inp, self._out)
-            except ruckig.RuckigError:  # invalid input raises instead of returning an error code
-                res = ruckig.Result.Error
-            if res in (ruckig.Result.Working, ruckig.Result.Finished):
-                self._out.pass_to_input(self._inp)
-                o = self._out
-                q, dq, ddq = np.array(o.new_position), np.array(o.new_velocity), np.array(o.new_acceleration)
-                return self._finish(q, dq, ddq, res == ruckig.Result.Finished)
-            self._fallback = True
-        q, dq, _ = self._state
-        dv = np.clip(-dq, -self.a_max * self.period_s, self.a_max * self.period_s)
-        dq1 = dq + dv
-        return self._finish(q + 0.5 * (dq + dq1) * self.period_s, dq1, dv / self.period_s, not np.any(dq1))
-
-    def _finish(self, q, dq, ddq, done: bool):
-        if done:
-            dq, ddq = np.zeros_like(dq), np.zeros_like(ddq)
-            self.active = False
-        self._state = (q, dq, ddq)
-        return q, dq, ddq, done
 
 
 def process_parser(name: str, description: str, sim_time: bool = False):

@@ -339,7 +339,8 @@ class TrackingMixin:
             return
         moving = np.any(self.cmd.dq_rad_s != 0) or np.any(self.cmd.ddq_rad_s2 != 0)
         if moving and not self._ramp.active:
-            self._ramp.start(self.cmd.q_rad, self.cmd.dq_rad_s, self.cmd.ddq_rad_s2)
+            ddq = np.clip(self.cmd.ddq_rad_s2, -self.a_max_rad_s2, self.a_max_rad_s2)  # from a setpoint: clip
+            self._ramp.start(self.cmd.q_rad, self.cmd.dq_rad_s, ddq)
         if self._motion in ("tracking", "stopping"):
             self._set_motion("stopping" if self._ramp.active else "holding", reason)
 

@@ -202,9 +202,15 @@ class StageLatencyConfig(StrictModel):
 class SimTimeConfig(StrictModel):
     """Simulated time (dry runs and ``agrt eval``): lockstep step and the latency model."""
 
-    # One window of the clock authority: messages take one window from sender to receiver. 10 ms:
-    # 1.4x faster than 2 ms here (tools/bench_sim.py), and the arms still track exactly.
-    step_ms: float = Field(default=10.0, ge=0.1, le=100)
+    # One window of the clock authority: a message takes one window from sender to receiver, so
+    # a driver extrapolates the streamer's newest setpoint across up to a window of its ticks.
+    # 5 ms: 1.2x faster than 2 ms here (tools/bench_sim.py) and within the acceleration limits;
+    # at 10 ms (1.4x) a jerk change extrapolated over 8 ms overshot the UR5's by 10 % once per
+    # episode.
+    step_ms: float = Field(default=5.0, ge=0.1, le=100)
+    # Wall seconds one participant may take for one window before the run halts (naming it):
+    # detects a hung process; must outlast the slowest compute step on a loaded machine.
+    ack_timeout_s: float = Field(default=60.0, ge=1.0, le=3600)
     latency_model: str = Field(default="fixed", pattern="^(fixed|measured)$")
     latency: StageLatencyConfig = Field(default_factory=StageLatencyConfig)
 

@@ -169,7 +169,7 @@ def _deploy(robot, policy_path, rig_path, dry_run, run_dir, device, say, record_
         timing.current().start_guard = lambda: "; ".join(f"child process {d}" for d in group.dead()) or None
     try:
         if dry_run:
-            start_simulators(group, rig_file, rig.camera.kind, sim_time, rig.sim.step_ms)
+            start_simulators(group, rig_file, rig.camera.kind, sim_time, rig.sim.step_ms, rig.sim.ack_timeout_s)
         start_streamer(group, rig_file, sim_time)
         planner = MotionPlanner(kin, build_scene(rig, kin), rig.planner, rig.task.T_obj_ee.T(),
                                 rig.perception.T_pflange_head.T())
@@ -200,6 +200,8 @@ def _deploy(robot, policy_path, rig_path, dry_run, run_dir, device, say, record_
         group.stop_all()
         report.save(run_dir / "report.json")
     _print_summary(report, rt if "rt" in locals() else None, say)
+    if dry_run and not sim_time and report.outcome == "aborted":
+        say(_realtime_hint())
     if dry_run and report.chunks:
         from agrt.runtime.verify import summarize
 
@@ -208,6 +210,15 @@ def _deploy(robot, policy_path, rig_path, dry_run, run_dir, device, say, record_
         except AgrtError as e:  # a missing log must not hide the episode's own outcome
             say(f"[agrt] simulator check unavailable: {e}")
     return code
+
+
+def _realtime_hint() -> str:
+    """One line after an aborted realtime rehearsal: what the host check says of this machine."""
+    from agrt.runtime.hostcheck import check_host, realtime_host_warning
+
+    why = realtime_host_warning(check_host()) or "this host passes agrt check --host"
+    return (f"[agrt] the realtime rehearsal depends on the host ({why}); a dry run without --realtime "
+            "runs on simulated time, whatever the load")
 
 
 def _clock_summary(run_dir: Path) -> dict:

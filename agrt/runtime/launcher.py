@@ -77,14 +77,15 @@ SIM_CLOCK_REPORT = "clock.json"
 
 
 def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str, sim_time: bool = False,
-                     step_ms: float = 2.0) -> None:
+                     step_ms: float = 5.0, ack_timeout_s: float = 60.0) -> None:
     """Simulated arms and camera (and, on simulated time, the clock authority); the camera
     renders only what the runtime reads (a stereo pair costs two renders)."""
     rig = str(rig_path)
     flag = ["--sim-time"] if sim_time else []
     if sim_time:
         group.start("sim_clock", ["drivers.sim_clock", "--rig", rig, "--participants", ",".join(SIM_PARTICIPANTS),
-                                  "--step-ms", str(step_ms), "--end-when-left", "runtime,streamer",
+                                  "--step-ms", str(step_ms), "--ack-timeout-s", str(ack_timeout_s),
+                                  "--end-when-left", "runtime,streamer",
                                   "--report", str(group.run_dir / SIM_CLOCK_REPORT)])
     for arm in ("manip", "neck"):
         group.start(f"sim_{arm}", ["drivers.sim_arm", "--rig", rig, "--arm", arm,

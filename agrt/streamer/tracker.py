@@ -37,6 +37,7 @@ from ruckig import (
 
 from agrt.errors import AgrtError, ConfigError
 from agrt.streamer.plan import NS_PER_S, JointPlan, PlanError
+from agrt.timing.stop import StopRamp
 
 MODES = ("idle", "tracking", "stopping", "holding")
 MAX_CATCHUP_TICKS = 25  # a longer gap between steps re-anchors time instead of replaying it
@@ -107,17 +108,9 @@ class RuckigTracker:
         self._inp.max_acceleration = self.a_max.tolist()
         self._inp.max_jerk = self.j_max.tolist()
         self._inp.synchronization = Synchronization.Time
-        # The stop stop() would make, computed offline for the streamer's braking-path guard.
-        self._inp_stop = InputParameter(self.dof)
-        self._inp_stop.max_velocity = self.v_max.tolist()
-        self._inp_stop.max_acceleration = self.a_max.tolist()
-        self._inp_stop.max_jerk = self.j_max.tolist()
-        self._inp_stop.synchronization = Synchronization.Time
-        self._inp_stop.control_interface = ControlInterface.Velocity
-        self._inp_stop.target_velocity = [0.0] * self.dof
-        self._inp_stop.target_acceleration = [0.0] * self.dof
-        self._traj_stop = Trajectory(self.dof)
-        self._stop_ok = False
+        # stop(): the stop ramp the drivers use too, time-synchronised; it also predicts the stop
+        # from the commanded state for the streamer's braking-path guard.
+        self._stop = StopRamp(self.dof, self.dt_s, self.v_max, self.a_max, self.j_max, synchronization="time")
         self._zeros = [0.0] * self.dof
         self.clamp_count = 0  # plan entries clamped into [q_min, q_max]
         self.error_count = 0  # ruckig failures (each one leads to a stop)
@@ -130,7 +123,6 @@ class RuckigTracker:
         self.gripper: float | None = None  # latest gripper width command (m)
         self._t_ns: int | None = None
         self._q: list[float] | None = None
-        self._braking = False  # ruckig failed during a stop: decelerate without it
         self.mode = "idle"
 
     # ----------------------------------------------------------------- public API
@@ -198,27 +190,17 @@ class RuckigTracker:
         self._begin_stop(reason)
 
     def braking_duration_s(self) -> float | None:
-        """Duration (s) of the stop that stop() would make now from the commanded state (the
-        same ruckig velocity-interface calculation, kept for braking_at); None at rest or if
-        ruckig cannot compute it (the caller must then fall back to a conservative estimate)."""
-        self._stop_ok = False
+        """Duration (s) of the stop that stop() would make now from the commanded state (kept
+        for braking_at); None at rest or if ruckig cannot compute it (the caller must then fall
+        back to a conservative estimate)."""
         if not self.is_moving:
-            return None
-        inp = self._inp_stop
-        inp.current_position, inp.current_velocity, inp.current_acceleration = self._q, self._dq, self._ddq
-        try:
-            r = self._otg_offline.calculate(inp, self._traj_stop)
-        except RuckigError:
-            return None
-        self._stop_ok = r == Result.Working
-        return self._traj_stop.duration if self._stop_ok else None
+            return self._stop.predict(None, None, None)
+        return self._stop.predict(self._q, self._dq, self._ddq)
 
     def braking_at(self, t_s: float) -> np.ndarray:
         """Position (n,) rad ``t_s`` into the stop of the last braking_duration_s(); at rest
         after its end (or now, if there was none)."""
-        if not self._stop_ok:
-            return np.array(self._q)
-        return np.array(self._traj_stop.at_time(min(float(t_s), self._traj_stop.duration))[0])
+        return self._stop.predicted_at(t_s, self._q)
 
     @property
     def is_moving(self) -> bool:
@@ -259,10 +241,7 @@ class RuckigTracker:
             if r == Result.Finished and self.mode == "tracking" and self._k == last:
                 self._plan_done()
         elif self.mode == "stopping":
-            if self._braking:
-                self._brake_tick()
-            elif self._update() == Result.Finished and self.mode == "stopping":
-                self._hold()
+            self._stop_tick()
         self._t_ns = t_out
 
     def _aim(self) -> None:
@@ -355,39 +334,30 @@ class RuckigTracker:
         return r
 
     def _on_error(self, reason: str) -> Result | None:
-        """Keep the last good state; stop with ruckig, or brake without it if the stop fails."""
+        """Keep the last good state and stop (the stop ramp brakes without ruckig if it must)."""
         self.error_count += 1
         self.fault = reason
-        if self.mode == "stopping":
-            self._braking = True
-            self._brake_tick()
-            return None
         self._begin_stop(f"tracking failed: {reason}")
-        return self._update()
-
-    def _brake_tick(self) -> None:
-        """Last resort when ruckig cannot even stop: constant deceleration at a_max (jerk is
-        not limited on this path; it exists so that a ruckig failure never freezes or jumps)."""
-        dq = np.array(self._dq)
-        dv = np.clip(dq, -self.a_max * self.dt_s, self.a_max * self.dt_s)
-        dq_new = dq - dv
-        q_new = np.array(self._q) + 0.5 * (dq + dq_new) * self.dt_s
-        self._q, self._dq, self._ddq = q_new.tolist(), dq_new.tolist(), (-dv / self.dt_s).tolist()
-        if not dq_new.any():
-            self._hold()
-        self._sync_input()
+        self._stop_tick()
+        return None
 
     def _begin_stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._clear_plan()
-        self._sync_input()
-        inp = self._inp
-        inp.control_interface = ControlInterface.Velocity
-        inp.per_dof_synchronization = None
-        inp.target_velocity = self._zeros
-        inp.target_acceleration = self._zeros
-        inp.minimum_duration = None
-        self.mode, self._braking = "stopping", False
+        self._stop.start(self._q, self._dq, self._ddq)
+        self.mode = "stopping"
+
+    def _stop_tick(self) -> None:
+        failed_before = self._stop.failure is not None
+        q, dq, ddq, done = self._stop.step()
+        if self._stop.failure is not None and not failed_before:  # ruckig could not even stop
+            self.error_count += 1
+            self.fault = self._stop.failure
+        self._q, self._dq, self._ddq = q.tolist(), dq.tolist(), ddq.tolist()
+        if done:
+            self._hold()
+        else:
+            self._sync_input()
 
     def _hold(self) -> None:
         self._dq, self._ddq = list(self._zeros), list(self._zeros)
