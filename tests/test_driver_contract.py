@@ -313,20 +313,23 @@ def test_setpoint_past_deadline_is_never_applied(h):
     st = h.wait_state(lambda s: s.rejected >= 1)
     assert st.last_applied_seq == -1
     assert any("past deadline by" in f and f"(seq {late.seq})" in f for f in st.faults)
+    # A stream whose setpoints are fresh (t_ns now) but all expire at one deadline 0.5 s away: applied
+    # until then, never after (the margin absorbs a stalled test process; no retries).
     dq = np.zeros(h.robot.dof)
     dq[0] = 0.05
-    for _ in range(5):  # valid now, expires 10 ms later (retried if the test process stalls)
-        short = h.send(h.last.q_rad, dq, deadline_s=0.01)
-        try:
-            h.wait_state(lambda s: s.last_applied_seq == short.seq, 0.3)
-            break
-        except AssertionError:
-            continue
+    q_start, t_start = h.last.q_rad.copy(), now_ns()
+    t_dead = t_start + 500_000_000
+    sent = []
+    while (t := now_ns()) < t_dead + 300_000_000:
+        sent.append(h.send(q_start + dq * (t - t_start) / 1e9, dq, t_ns=t, deadline_s=(t_dead - t) / 1e9).seq)
+        time.sleep(0.01)
     h.wait_state(lambda s: s.mode == "holding")
     log = h.commands()
     assert late.seq not in log["seq"]
-    assert log["t_ns"][log["seq"] == short.seq].max() <= short.deadline_ns
-    after = log["t_ns"] > short.deadline_ns
+    ours = np.isin(log["seq"], sent)
+    assert ours.any(), "no setpoint of the stream was applied before its deadline"
+    assert log["t_ns"][ours].max() <= t_dead
+    after = log["t_ns"] > t_dead
     assert after.any() and set(log["src"][after]) <= {"ramp", "hold"}
 
 
@@ -361,10 +364,12 @@ def test_velocity_clamps_are_counted(ht):
     P = 1.0 / ht.robot.native_rate_hz
     step = np.zeros(ht.robot.dof)
     step[0] = 1.5 * ht.robot.v_max_rad_s[0] * P  # a position step faster than v_max
-    ht.send(q0 + step)
-    st = ht.wait_state(lambda s: s.clamps >= 1)
+    sp = ht.send(q0 + step)
+    # Clamped on an on-time tick; a tick late by a period may take the step whole (its reach is
+    # v_max times the elapsed ticks): either way no tick moves faster than v_max (checked below
+    # from the log), and the velocity clamp further down is counted whatever the timing.
+    st = ht.wait_state(lambda s: s.last_applied_seq == sp.seq)
     names = ht.robot.joint_names
-    assert any(f"clamped position step of '{names[0]}'" in f for f in st.faults)
     st = ht.wait_state(lambda s: s.mode == "holding")  # each lagging tick counts
     dq = np.zeros(ht.robot.dof)
     dq[1] = 2.0 * ht.robot.v_max_rad_s[1]
@@ -377,7 +382,11 @@ def test_velocity_clamps_are_counted(ht):
     st = ht.wait_state(lambda s: s.clamps > clamps and any(f"velocity of '{names[1]}'" in f for f in s.faults))
     ht.wait_state(lambda s: s.mode == "holding", 2.0)
     log = ht.commands()
-    assert np.all(np.abs(log["dq_cmd"]) <= ht.robot.v_max_rad_s + 1e-12) and log["clamped"].sum() >= 2
+    assert np.all(np.abs(log["dq_cmd"]) <= ht.robot.v_max_rad_s + 1e-12) and log["clamped"].sum() >= 1
+    # and no tick stepped the position faster than v_max (+ the driver's vel_tol, 2 %) over the
+    # time since the previous one (tick stamps carry the clock offset's µs jitter: 0.1 %)
+    speed = np.abs(np.diff(log["q_cmd"], axis=0)) / (np.diff(log["t_ns"])[:, None] / 1e9)
+    assert np.all(speed <= ht.robot.v_max_rad_s * 1.02 * 1.001), speed.max(axis=0)
 
 
 def test_silent_stream_trips_watchdog_decelerates_within_limits_and_holds(h):

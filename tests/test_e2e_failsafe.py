@@ -1,5 +1,7 @@
 """Fail-closed behaviour end to end: bad policies move nothing; a dead driver stops the other
-arm and ends the runtime with a clear error; a dead runtime brings the arms to rest."""
+arm and ends the runtime with a clear error; a dead runtime brings the arms to rest. Dry runs
+on simulated time (a killed process is dropped by the clock, the others go on); the dead
+runtime on the wall clock, with the simulators run as hardware would be."""
 
 from __future__ import annotations
 
@@ -68,27 +70,31 @@ def _wait_for(proc, path, text, timeout_s=90.0):
 
 
 def _dry_run_and_interrupt(tmp_path, rig_id: str, wait_for: str, settle_before_s: float, interrupt):
-    """Start a realtime dry run (wall clock: a killed process must be survived by the others,
-    while on simulated time it ends the run), wait for ``wait_for`` in its output (+
-    ``settle_before_s``), call ``interrupt(process, rig_path)``; returns (exit code, output, run
-    dir, interrupt time)."""
+    """Start a dry run (simulated time), wait for ``wait_for`` in its output (+ ``settle_before_s``
+    of wall time), call ``interrupt(process, rig_path)``; returns (exit code, output, run dir)."""
     rig_path = rig_copy(tmp_path, "ur5", free_base_port(), rig_id)
     run = tmp_path / "run"
     run.mkdir()
     log = tmp_path / "deploy.log"
     with open(log, "wb") as f:
         p = _spawn(["agrt.cli", "deploy", "--robot", "ur5", "--policy", str(policy_file(tmp_path)),
-                    "--dry-run", "--realtime", "--rig", str(rig_path), "--run-dir", str(run)], f)
+                    "--dry-run", "--rig", str(rig_path), "--run-dir", str(run)], f)
         try:
             _wait_for(p, log, wait_for)
             time.sleep(settle_before_s)
-            t_ns = time.time_ns()
             interrupt(p, rig_path)
-            rc = p.wait(60)
+            rc = p.wait(120)
         finally:
             if p.poll() is None:
                 p.kill()
-    return rc, log.read_text(), run, t_ns
+    return rc, log.read_text(), run
+
+
+def _dropped_at_ns(run, name: str) -> int:
+    """Simulated time at which the clock authority dropped the killed participant ``name``."""
+    clock = json.loads((run / "report.json").read_text())["clock"]
+    assert name in clock.get("dropped", {}), clock
+    return clock["dropped"][name]["t_ns"]
 
 
 def _kill_child(pattern: str):
@@ -116,10 +122,11 @@ def _rest_after(log, t_ns, robot, settle_s):
 
 
 def test_killing_a_driver_stops_the_other_arm(tmp_path):
-    rc, out, run, t_kill = _dry_run_and_interrupt(tmp_path, "kill_driver", "state -> pre_grasp", 1.0,
-                                                  _kill_child("drivers.sim_arm --rig {rig} --arm neck"))
+    """On simulated time a dead process is dropped by the clock and the others go on: as on a rig."""
+    rc, out, run = _dry_run_and_interrupt(tmp_path, "kill_driver", "state -> pre_grasp", 1.0,
+                                          _kill_child("drivers.sim_arm --rig {rig} --arm neck"))
     assert rc == 1 and "neck process disappeared" in out, out[-3000:]
-    _rest_after(load_sim_log(run / "manip.jsonl"), t_kill, load_robot("ur5"), settle_s=1.5)
+    _rest_after(load_sim_log(run / "manip.jsonl"), _dropped_at_ns(run, "neck"), load_robot("ur5"), settle_s=1.5)
 
 
 def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
@@ -160,14 +167,16 @@ def test_killing_the_runtime_brings_arms_to_rest(tmp_path):
 
 
 def test_ctrl_c_stops_motion_and_exits_130(tmp_path):
-    rc, out, run, t_int = _dry_run_and_interrupt(tmp_path, "ctrl_c", "state -> pre_grasp", 1.0,
-                                                 lambda p, _rig: p.send_signal(signal.SIGINT))
+    rc, out, run = _dry_run_and_interrupt(tmp_path, "ctrl_c", "state -> pre_grasp", 1.0,
+                                          lambda p, _rig: p.send_signal(signal.SIGINT))
     assert rc == 130 and "episode interrupted" in out, out[-3000:]
+    stops = json.loads((run / "report.json").read_text())["stops"]
+    t_int = next(t for t, reason in stops if "interrupted" in reason)  # simulated time of the stop
     _rest_after(load_sim_log(run / "manip.jsonl"), t_int, load_robot("ur5"), settle_s=1.5)
 
 
 def test_camera_that_disconnects_mid_run_stops_motion_with_the_reason(tmp_path):
-    rc, out, run, t_kill = _dry_run_and_interrupt(tmp_path, "cam_lost", "state -> motion", 0.0,
-                                                  _kill_child("drivers.sim_camera --rig {rig}"))
+    rc, out, run = _dry_run_and_interrupt(tmp_path, "cam_lost", "state -> motion", 0.0,
+                                          _kill_child("drivers.sim_camera --rig {rig}"))
     assert rc == 1 and "no frame from camera" in out and "episode aborted" in out, out[-3000:]
-    _rest_after(load_sim_log(run / "manip.jsonl"), t_kill, load_robot("ur5"), settle_s=3.0)
+    _rest_after(load_sim_log(run / "manip.jsonl"), _dropped_at_ns(run, "camera"), load_robot("ur5"), settle_s=3.0)

@@ -116,10 +116,11 @@ def test_report_and_warning_name_each_failure():
 
 def test_fifo_probe_leaves_the_calling_thread_at_sched_other():
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
-    before = threading.active_count()
     res = probe_sched_fifo()
     assert os.sched_getscheduler(0) == os.SCHED_OTHER and os.sched_getparam(0).sched_priority == 0
-    assert set(res.outcomes) == {1, 50} and threading.active_count() == before
+    # its own thread is gone (other tests' threads may come and go meanwhile)
+    assert set(res.outcomes) == {1, 50}
+    assert not [t for t in threading.enumerate() if t.name == "agrt-hostcheck-fifo"]
 
 
 def test_real_timer_measures_every_tick():

@@ -125,16 +125,24 @@ def test_time_waits_for_the_slowest_participant(make_rig):
     assert [s for s in seen] == [(i * STEP_NS, i) for i in range(6)]
 
 
-def test_a_participant_that_dies_halts_the_run_naming_it(make_rig):
-    rig = make_rig(["runtime", "neck"])
+def test_a_participant_that_dies_is_dropped_and_the_others_go_on(make_rig):
+    """As a crashed process on a rig: the survivors keep their time and react (stop the arms,
+    end the episode); the authority names it, and what it sent after its last ack is dropped."""
+    rig = make_rig(["runtime", "neck"], end_when_left=["runtime"])
     rt, neck = rig.clocks["runtime"], rig.clocks["neck"]
-    t = threading.Thread(target=_steps, args=(neck, 2))
+    pub = neck.publisher(rig.session_of("neck"), "agrt/x/state")
+    got = []
+    rt.subscribe(rig.session_of("runtime"), "agrt/x/state", lambda smp: got.append(rt._step))
+    t = threading.Thread(target=_steps, args=(neck, 3, lambda i: pub.put(b"s")))
     t.start()
-    _steps(rt, 2)
+    _steps(rt, 3)
     t.join()
-    rig.session_of("neck").close()  # no leave: the process is gone
-    with pytest.raises(ClockError, match="participant 'neck': its process disappeared"):
-        _steps(rt, 10_000)
+    rig.session_of("neck").close()  # no leave: the process is gone (its window-2 message unacked)
+    _steps(rt, 300)  # simulated time goes on without it
+    rt.leave()
+    rig.thread.join(10)
+    assert not rig.errors and rig.result["dropped"]["neck"]["last_ack"] == 1
+    assert got == [1, 2]  # windows 0 and 1, each delivered in the next window; window 2's never acked
 
 
 def test_a_participant_that_stops_acknowledging_halts_the_run_naming_it(make_rig):

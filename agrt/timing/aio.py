@@ -49,8 +49,9 @@ class CountingExecutor(concurrent.futures.ThreadPoolExecutor):
         self._clock = clock
 
     def submit(self, fn, /, *args, **kwargs):
-        self._clock.job_started()  # before the worker starts: the loop must not see idle first
-        return super().submit(self._clock.run_job, fn, *args, **kwargs)
+        workers = self._clock.workers
+        workers.job_started()  # before the worker starts: the loop must not see idle first
+        return super().submit(workers.run_job, fn, *args, **kwargs)
 
 
 class SimEventLoop(asyncio.SelectorEventLoop):

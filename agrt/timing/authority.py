@@ -4,9 +4,13 @@ It waits until every expected participant has registered and confirmed (by probe
 hears every publisher of the keys it subscribes, then advances simulated time in fixed steps:
 tick ``s`` opens the window ``[t0 + s*step, t0 + (s+1)*step)`` and carries the cumulative count
 of data messages per key stamped before ``s``; the next tick goes out only when every registered
-participant has acknowledged ``s``. A participant that dies (liveliness lost without a leave) or
-does not acknowledge within ``ack_timeout_s`` of wall time halts the run with a message naming
-it. When every participant named in ``end_when_left`` has left, the authority ends the run.
+participant has acknowledged ``s``. A participant that dies (liveliness lost without a leave for
+``LEAVE_GRACE_S``) is dropped, as a crashed process on a real rig is: the others go on and react
+as they would on hardware (the streamer stops the arms, the runtime ends the episode naming it);
+ticks then name it in ``gone`` with its last acknowledged step, and subscribers discard what it
+sent after that. A participant that is alive but does not acknowledge within ``ack_timeout_s``
+of wall time (a hung process) halts the run with a message naming it. When every participant
+named in ``end_when_left`` has left (or was dropped), the authority ends the run.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ class Authority:
         self._acks: dict[str, int] = {}  # participant -> last step acknowledged
         self._pending: dict[int, collections.Counter] = collections.defaultdict(collections.Counter)
         self._dead: dict[str, float] = {}  # participant -> wall time its token went
+        self.dropped: dict[str, dict] = {}  # participant -> {step, t_ns, last_ack} when it was dropped
         self.cum: collections.Counter = collections.Counter()  # key -> data messages stamped < step
         self.step = -1
         self.wait_wall_s: collections.Counter = collections.Counter()  # participant -> time it held the run
@@ -90,6 +95,17 @@ class Authority:
                     self._dead[name] = time.monotonic()
                     self._cv.notify_all()
 
+    def _drop_dead(self, s: int) -> None:
+        """Drop the members whose token has been gone for LEAVE_GRACE_S without a leave (under _cv)."""
+        for name, t_lost in self._dead.items():
+            if name in self._members and time.monotonic() - t_lost > LEAVE_GRACE_S:
+                self._members.discard(name)
+                self._left.add(name)
+                self.dropped[name] = {"step": s, "t_ns": P.SIM_EPOCH_NS + s * self.step_ns,
+                                      "last_ack": self._acks.get(name, -1)}
+                log.warning("participant '%s' died at step %d (t = %.3f s): dropped, the others go on",
+                            name, s, s * self.step_ns / 1e9)
+
     def _put(self, kind: str, **fields) -> None:
         self._down.put(P.encode(kind, **fields))
 
@@ -113,7 +129,8 @@ class Authority:
         sim_s = (self.step + 1) * self.step_ns / 1e9
         return {"steps": self.step + 1, "step_ms": self.step_ns / 1e6, "sim_s": sim_s, "wall_s": wall_s,
                 "startup_s": t_start - t0, "sim_per_wall": sim_s / wall_s if wall_s > 0 else float("inf"),
-                "held_wall_s": {k: round(v, 3) for k, v in self.wait_wall_s.most_common()}}
+                "held_wall_s": {k: round(v, 3) for k, v in self.wait_wall_s.most_common()},
+                "dropped": self.dropped}
 
     def _start(self) -> None:
         deadline = time.monotonic() + self.start_timeout_s
@@ -136,10 +153,7 @@ class Authority:
         s, t_sent = self.step, time.monotonic()
         with self._cv:
             while True:
-                for name, t_lost in self._dead.items():
-                    if name in self._members and time.monotonic() - t_lost > LEAVE_GRACE_S:
-                        raise ClockError(f"clock halted at step {s} (t = {s * self.step_ns / 1e9:.3f} s): participant "
-                                         f"'{name}': its process disappeared (liveliness lost) without leaving")
+                self._drop_dead(s)
                 late = [n for n in self._members if self._acks.get(n, -1) < s]
                 if not late:
                     break
@@ -156,7 +170,8 @@ class Authority:
                 return True
             self.step = s + 1
         t_ns = P.SIM_EPOCH_NS + (s + 1) * self.step_ns
-        self._put("tick", step=s + 1, t_ns=t_ns, t_end_ns=t_ns + self.step_ns, cum=dict(self.cum))
+        gone = {n: d["last_ack"] for n, d in self.dropped.items()}
+        self._put("tick", step=s + 1, t_ns=t_ns, t_end_ns=t_ns + self.step_ns, cum=dict(self.cum), gone=gone)
         return False
 
     def close(self) -> None:

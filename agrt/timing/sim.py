@@ -26,7 +26,6 @@ import collections
 import contextlib
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import zenoh
@@ -34,37 +33,11 @@ import zenoh
 from agrt.errors import ClockEnded, ClockError, DecodeError
 from agrt.timing import protocol as P
 from agrt.timing.clock import NS_PER_S, Clock
+from agrt.timing.inbox import Inbox
+from agrt.timing.workers import Workers
 
 REPEAT_S = 0.2  # register / ready re-sent this often (wall) until the authority answers
 PROBE_S = 0.02
-
-
-@dataclass
-class _Sub:
-    key: str
-    callback: Callable[[Any], None]
-    s0: int  # step during which it was declared (-1: before the clock started)
-    baseline: int | None = 0  # messages on matching keys stamped <= s0 (None: learn at the next tick)
-    delivered: int = 0
-    held: list = field(default_factory=list)  # (Stamp, sample), not yet delivered
-    external: list = field(default_factory=list)  # samples without a stamp (not a participant)
-    probes: set = field(default_factory=set)  # senders heard by probe
-    matches: dict = field(default_factory=dict)  # key -> intersects self.key
-
-    def matching(self, key: str) -> bool:
-        m = self.matches.get(key)
-        if m is None:
-            m = self.matches[key] = zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(self.key))
-        return m
-
-
-@dataclass
-class _Waiter:
-    cond: threading.Condition
-    predicate: Callable[[], bool]
-    deadline_ns: int
-    is_job: bool
-    released: bool = False
 
 
 class SimPublisher:
@@ -96,7 +69,7 @@ class SimClock(Clock):
         self._step_lock = threading.Lock()
         self._step_owner: int | None = None
         self._stepper: int | None = None  # ident of the stepping thread, once known
-        self._subs: list[_Sub] = []
+        self._inbox = Inbox(name)
         self._pub_keys: set[str] = set()
         self._outbox: list[tuple[SimPublisher, bytes, P.Stamp]] = []  # published, not yet sent
         self._down: dict[int, dict] = {}
@@ -104,10 +77,8 @@ class SimClock(Clock):
         self._halt: str | None = None
         self._end: dict | None = None
         self._left = False
-        self._jobs = self._blocked = 0
-        self._waiters: list[_Waiter] = []
+        self.workers = Workers()
         self._wake: Callable[[], None] | None = None  # wakes the asyncio loop's selector
-        self._thread_local = threading.local()
         self._session = None
         self._entities: list = []
         self.start_guard: Callable[[], str | None] | None = None  # why waiting for the clock is futile
@@ -138,24 +109,9 @@ class SimClock(Clock):
         return SimPublisher(self, session.declare_publisher(key, **kw), key)
 
     def subscribe(self, session: zenoh.Session, key: str, callback: Callable[[Any], None]):
-        with self._cv:
-            sub = _Sub(key, callback, self._step, 0 if self._step < 0 else None)
-            self._subs.append(sub)
-        return session.declare_subscriber(key, zenoh.handlers.Callback(lambda s: self._on_data(sub, s), indirect=False))
-
-    def _on_data(self, sub: _Sub, sample) -> None:
-        att = sample.attachment
-        stamp = P.Stamp.unpack(att.to_bytes() if att is not None else None)
-        with self._cv:
-            if stamp is None:
-                sub.external.append(sample)
-            elif stamp.probe:
-                sub.probes.add(stamp.sender)
-            elif stamp.step > sub.s0:
-                sub.held.append((stamp, sample))
-            else:
-                return
-            self._cv.notify_all()
+        sub = self._inbox.add(key, callback, self._step)
+        on_data = self._inbox.on_data
+        return session.declare_subscriber(key, zenoh.handlers.Callback(lambda s: on_data(sub, s), indirect=False))
 
     def _on_down(self, sample) -> None:
         try:
@@ -253,7 +209,8 @@ class SimClock(Clock):
             self._down.pop(self._step, None)
             self._window_end_ns = int(tick["t_end_ns"])
         self._now_ns = max(self._now_ns, int(tick["t_ns"]))
-        self._deliver(self._barrier(tick["cum"]))
+        self._inbox.deliver(self._inbox.wait_due(self._step, tick["cum"], self.barrier_timeout_s,
+                                                 self._raise_if_over, tick.get("gone")))
         self._release_waiters()
 
     @staticmethod
@@ -299,68 +256,12 @@ class SimClock(Clock):
                 for k in keys:
                     self._session.put(k, b"", attachment=P.Stamp(-1, 0, self.name, probe=True).pack())
                 if not ready or now - t_sent > REPEAT_S:
-                    ready = self._heard_everyone(roster)
+                    ready = self._inbox.heard_everyone(roster)
                     if ready:
                         self._up.put(P.encode("ready", name=self.name))
                         t_sent = now
             with self._cv:
                 self._cv.wait(PROBE_S)
-
-    def _heard_everyone(self, roster: dict) -> bool:
-        with self._cv:
-            for sub in self._subs:
-                want = {p for p, keys in roster.items() if any(sub.matching(k) for k in keys)}
-                if not want <= sub.probes:
-                    return False
-        return True
-
-    def _barrier(self, cum: dict) -> list:
-        """Wait until every subscription holds the messages stamped before this step; return them
-        (sub, sample) in delivery order: stamped ones by (step, sender, seq), then external ones."""
-        deadline = time.monotonic() + self.barrier_timeout_s
-        with self._cv:
-            while True:
-                self._raise_if_over()
-                short = self._shortfall(cum)
-                if short is None:
-                    break
-                if time.monotonic() > deadline:
-                    key, want, got = short
-                    raise ClockError(f"participant '{self.name}' at step {self._step}: expected {want} message(s) "
-                                     f"on '{key}' stamped before this step, got {got} within "
-                                     f"{self.barrier_timeout_s:.0f} s")
-                self._cv.wait(0.5)
-            due, ext = [], []
-            for sub in self._subs:
-                keep = []
-                for st, sample in sub.held:
-                    (due if st.step < self._step else keep).append((st, sub, sample))
-                sub.held = [(st, s) for st, _, s in keep]
-                ext += [(sub, s) for s in sub.external]
-                sub.external = []
-        due.sort(key=lambda x: x[0].order())
-        return [(sub, s) for _, sub, s in due] + ext
-
-    def _shortfall(self, cum: dict):
-        """(key, expected, got) of the first subscription still waiting, else None (under _cv)."""
-        for sub in self._subs:
-            total = sum(n for k, n in cum.items() if sub.matching(k))
-            if sub.baseline is None:
-                sub.baseline = total  # declared during step s0; this tick counts up to s0
-            want = total - sub.baseline
-            got = sub.delivered + sum(1 for st, _ in sub.held if st.step < self._step)
-            if got > want:
-                raise ClockError(f"participant '{self.name}' at step {self._step}: {got} message(s) on "
-                                 f"'{sub.key}' but the senders reported {want}")
-            if got < want:
-                return sub.key, want, got
-        return None
-
-    def _deliver(self, items: list) -> None:
-        for sub, sample in items:
-            if sample.attachment is not None:
-                sub.delivered += 1
-            sub.callback(sample)
 
     # -- waiting threads and jobs (the asyncio participant) ---------------------------------
     def wait_for(self, cond: threading.Condition, predicate: Callable[[], bool], timeout_s: float) -> bool:
@@ -377,10 +278,7 @@ class SimClock(Clock):
             return True
         if predicate():
             return True
-        w = _Waiter(cond, predicate, deadline_ns, getattr(self._thread_local, "job", False))
-        with self._cv:
-            self._waiters.append(w)
-            self._blocked += w.is_job
+        w = self.workers.add_waiter(cond, predicate, deadline_ns)
         if self._wake is not None:
             self._wake()
         while not w.released:
@@ -390,45 +288,7 @@ class SimClock(Clock):
         return predicate()
 
     def _release_waiters(self) -> bool:
-        """Wake the waiters whose predicate holds or whose deadline passed; True if any woke."""
-        with self._cv:
-            waiters = list(self._waiters)
-        woke = False
-        for w in waiters:
-            with w.cond:
-                if w.predicate() or self._now_ns >= w.deadline_ns:
-                    with self._cv:
-                        self._waiters.remove(w)
-                        self._blocked -= w.is_job
-                    w.released = woke = True
-                    w.cond.notify_all()
-        return woke
-
-    def job_started(self) -> None:
-        with self._cv:
-            self._jobs += 1
-
-    def job_finished(self) -> None:
-        with self._cv:
-            self._jobs -= 1
-
-    def run_job(self, fn, *args, **kwargs):
-        """Run ``fn`` in a worker thread counted as a job (the window stays open until it is done
-        or waits for simulated time)."""
-        self._thread_local.job = True
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            self._thread_local.job = False
-            self.job_finished()
-
-    def busy(self) -> bool:
-        with self._cv:
-            return self._jobs > self._blocked
-
-    def next_waiter_deadline_ns(self) -> int | None:
-        with self._cv:
-            return min((w.deadline_ns for w in self._waiters), default=None)
+        return self.workers.release(self._now_ns)
 
     def select(self, selector, timeout_s: float | None):
         """The asyncio participant's selector call: poll while anything is ready or busy; when
@@ -437,12 +297,12 @@ class SimClock(Clock):
         if timeout_s == 0:
             return selector.select(0)
         self._release_waiters()
-        if self.busy():
+        if self.workers.busy():
             return selector.select(1.0)  # a job's end or a new waiter writes the self-pipe
         events = selector.select(0)
         if events:
             return events
-        wakes = [w for w in (self.next_waiter_deadline_ns(),
+        wakes = [w for w in (self.workers.next_deadline_ns(),
                              None if timeout_s is None else self._now_ns + int(timeout_s * NS_PER_S + 0.999))
                  if w is not None]
         t_wake = min(wakes, default=None)
