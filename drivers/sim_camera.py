@@ -147,10 +147,10 @@ class SimCameraModel:
         T_world_cam, q_neck, stale = pose
         T_world_obj = self.T_world_obj_at(t_ns)
         self.scene.set_object_pose(T_world_obj)
-        t0 = timing.Clock.perf_s()
+        t0 = timing.perf_s()
         c = self.cam
         rgb, depth = self.scene.render(T_world_cam, self.K, c.width_px, c.height_px, c.depth_min_m, c.depth_max_m)
-        ms = (timing.Clock.perf_s() - t0) * 1e3
+        ms = (timing.perf_s() - t0) * 1e3
         fr = SimFrame(t_ns, rgb, depth, T_world_cam, T_world_obj.copy(), self.grasp.attached, q_neck, stale, ms)
         if with_right is None:
             with_right = self.mode != "rgbd"
@@ -158,10 +158,10 @@ class SimCameraModel:
 
     def add_right(self, fr: SimFrame) -> SimFrame:
         """``fr`` with its right view rendered (the scene still holds ``fr``'s object pose)."""
-        t0 = timing.Clock.perf_s()
+        t0 = timing.perf_s()
         c = self.cam
         right, _ = self.scene.render(fr.T_world_cam @ self.T_cam_right, self.K, c.width_px, c.height_px)
-        return replace(fr, right=right, render_ms=fr.render_ms + (timing.Clock.perf_s() - t0) * 1e3)
+        return replace(fr, right=right, render_ms=fr.render_ms + (timing.perf_s() - t0) * 1e3)
 
 
 def _rows(T: np.ndarray) -> list[list[float]]:

@@ -82,15 +82,15 @@ class StereoDepthInput(FrameInput):
         self.roi_for = roi_for
 
     def read(self, timeout_s: float, exposed_after_ns: int = 0) -> FrameData:
-        t0 = timing.Clock.perf_s()
+        t0 = timing.perf_s()
         deadline_s = timing.monotonic_s() + timeout_s
         while True:
             fr = self.source.read(max(0.0, deadline_s - timing.monotonic_s())).validate()
             if fr.t_exposure_ns > exposed_after_ns:
                 break
-        t1 = timing.Clock.perf_s()
+        t1 = timing.perf_s()
         d = self.estimator.estimate(fr, self.roi_for(fr) if self.roi_for is not None else None)
-        t2 = timing.Clock.perf_s()
+        t2 = timing.perf_s()
         valid = float(np.count_nonzero(d.valid)) / d.valid.size
         stats = {"stereo_wait_ms": (t1 - t0) * 1e3, "depth_ms": (t2 - t1) * 1e3, "valid_ratio": valid}
         return FrameData(fr.camera, fr.seq, fr.t_exposure_ns, fr.left, d.depth_m, fr.K, fr, stats)

@@ -95,9 +95,9 @@ class Runtime:
 
     async def _compute(self, fn, *args):
         """``fn(*args)`` in a worker thread: (result, wall ms, process CPU ms)."""
-        t0, c0 = timing.Clock.perf_s(), timing.Clock.cpu_s()
+        t0, c0 = timing.perf_s(), timing.cpu_s()
         res = await asyncio.to_thread(fn, *args)
-        return res, (timing.Clock.perf_s() - t0) * 1e3, (timing.Clock.cpu_s() - c0) * 1e3
+        return res, (timing.perf_s() - t0) * 1e3, (timing.cpu_s() - c0) * 1e3
 
     async def _charge(self, stage: str, wall_ms: float, cpu_ms: float) -> None:
         """Record the stage's latency by the latency model, and let it pass on a simulated clock
@@ -169,9 +169,9 @@ class Runtime:
         while True:
             self._check_peers()
             oldest_ns = max(exposed_after_ns, now_ns() - max_age_ns)  # no depth work on old frames
-            c0 = timing.Clock.cpu_s()
+            c0 = timing.cpu_s()
             frame = await asyncio.to_thread(self.frames.read, self.rig.camera.max_frame_age_s, oldest_ns)
-            frame_cpu_ms = (timing.Clock.cpu_s() - c0) * 1e3
+            frame_cpu_ms = (timing.cpu_s() - c0) * 1e3
             age = now_ns() - frame.t_exposure_ns
             if frame.seq > self._last_frame_seq and age <= max_age_ns and frame.t_exposure_ns > exposed_after_ns:
                 break

@@ -70,16 +70,6 @@ class Clock(abc.ABC):
     def new_event_loop(self) -> asyncio.AbstractEventLoop:
         return asyncio.new_event_loop()
 
-    @staticmethod
-    def perf_s() -> float:
-        """Wall seconds for measuring compute (latency accounting, benchmarks)."""
-        return time.perf_counter()
-
-    @staticmethod
-    def cpu_s() -> float:
-        """CPU seconds of this process (all threads): the ``measured`` latency model."""
-        return time.process_time()
-
     def describe(self) -> str:
         return "wall clock"
 
