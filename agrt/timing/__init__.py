@@ -2,8 +2,8 @@
 streamer and the drivers, lockstep simulated time and asyncio on it (docs/runtime.md)."""
 
 from agrt.timing.clock import (  # noqa: F401
-    NS_PER_S, Clock, WallClock, asleep, cpu_s, current, install, monotonic_ns, monotonic_s, now_ns, ns_to_s,
-    perf_s, s_to_ns, sleep_s, wall_monotonic_s, wall_ns, wall_sleep_s,
+    NS_PER_S, Clock, WallClock, asleep, cpu_s, current, install, monotonic_ns, monotonic_s, now_ns, perf_s,
+    sleep_s, wall_monotonic_s, wall_ns, wall_sleep_s,
 )
 
 

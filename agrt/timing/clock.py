@@ -158,11 +158,3 @@ def wall_monotonic_s() -> float:
 def wall_sleep_s(dt_s: float) -> None:
     """Real sleep for the hardware boundary (fakes, device polling), never for simulated work."""
     time.sleep(max(0.0, dt_s))
-
-
-def s_to_ns(t_s: float) -> int:
-    return int(round(t_s * NS_PER_S))
-
-
-def ns_to_s(t_ns: int) -> float:
-    return t_ns / NS_PER_S
