@@ -7,7 +7,7 @@ wrong version, type, field, shape, dtype or non-finite value.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -25,7 +25,9 @@ class Message:
     SPEC: ClassVar[dict[str, Any]]
 
     def encode(self) -> bytes:
-        return pack(self.TYPE, {f.name: getattr(self, f.name) for f in fields(self)})
+        # A dataclass instance's __dict__ holds its fields in declaration order (no slots here):
+        # the same map as iterating fields(), without its per-call cost on the 500 Hz paths.
+        return pack(self.TYPE, dict(self.__dict__))
 
     @classmethod
     def decode(cls, payload: bytes | bytearray | memoryview):
