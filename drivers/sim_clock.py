@@ -1,7 +1,7 @@
 """The simulator's clock authority as a process (docs/runtime.md "Simulated time").
 
     python -m drivers.sim_clock --rig R --participants runtime,streamer,manip,neck,camera
-        [--step-ms 5] [--end-when-left runtime,streamer] [--ack-timeout-s 60] [--report F]
+        [--step-ms 2] [--end-when-left runtime,streamer] [--ack-timeout-s 60] [--report F]
 
 Advances simulated time in steps of ``--step-ms`` once every participant acknowledged the last;
 ends the run when every participant of ``--end-when-left`` has left. Exit 0 at the end, 1 when
@@ -39,7 +39,7 @@ def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m drivers.sim_clock", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rig", required=True, help="rig name or path (configs/rigs/*.yaml)")
     ap.add_argument("--participants", required=True, help="comma-separated participant names to wait for")
-    ap.add_argument("--step-ms", type=float, default=5.0, help="simulated time per step (default 5 ms)")
+    ap.add_argument("--step-ms", type=float, default=2.0, help="simulated time per step (default 2 ms)")
     ap.add_argument("--end-when-left", default="", help="end the run once all of these have left")
     ap.add_argument("--ack-timeout-s", type=float, default=60.0,
                     help="wall seconds a participant may take for one step before the run halts")

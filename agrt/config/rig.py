@@ -203,11 +203,12 @@ class SimTimeConfig(StrictModel):
     """Simulated time (dry runs and ``agrt eval``): lockstep step and the latency model."""
 
     # One window of the clock authority: a message takes one window from sender to receiver, so
-    # a driver extrapolates the streamer's newest setpoint across up to a window of its ticks.
-    # 5 ms: 1.2x faster than 2 ms here (tools/bench_sim.py) and within the acceleration limits;
-    # at 10 ms (1.4x) a jerk change extrapolated over 8 ms overshot the UR5's by 10 % once per
-    # episode.
-    step_ms: float = Field(default=5.0, ge=0.1, le=100)
+    # a driver extrapolates the streamer's newest setpoint across up to a window of its ticks; at
+    # 2 ms (one streamer tick, as on hardware) it never does. Larger windows run faster
+    # (tools/bench_sim.py: 5 ms 1.6x, 10 ms 1.9x the speed of 2 ms) but the extrapolation shows:
+    # at 10 ms a UR5 acceleration 10 % over its limit in every episode, at 5 ms a braking YAM
+    # that went on into its own camera mount (book, Rizon 4 rig, 4 of 20 seeds); neither at 2 ms.
+    step_ms: float = Field(default=2.0, ge=0.1, le=100)
     # Wall seconds one participant may take for one window before the run halts (naming it):
     # detects a hung process; must outlast the slowest compute step on a loaded machine.
     ack_timeout_s: float = Field(default=60.0, ge=1.0, le=3600)

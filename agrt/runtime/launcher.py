@@ -77,7 +77,7 @@ SIM_CLOCK_REPORT = "clock.json"
 
 
 def start_simulators(group: ProcessGroup, rig_path: Path, camera_kind: str, sim_time: bool = False,
-                     step_ms: float = 5.0, ack_timeout_s: float = 60.0) -> None:
+                     step_ms: float = 2.0, ack_timeout_s: float = 60.0) -> None:
     """Simulated arms and camera (and, on simulated time, the clock authority); the camera
     renders only what the runtime reads (a stereo pair costs two renders)."""
     rig = str(rig_path)
